@@ -1,0 +1,180 @@
+"""A scripted controller in the spirit of the artificial potential field.
+
+It is a small dynamic-window controller with tangent detours: a target hidden
+behind an obstacle or AGV is replaced by the tangent point that passes it, then for every AGV it rolls each row of the
+action table forward for ``horizon`` steps (a constant arc, in the AGV's own
+frame), scores the arc and takes the first step of the best one:
+
+.. code-block:: text
+
+    score(a) = min_{h free} [ h dt + d_h / v_max + |b_h| / omega_max ]   (time-to-go)
+             + repulsion_weight * sum_j relu(R - o_j) ** 2 / (R - c) ** 2
+
+where ``d_h``, ``b_h`` are the distance and bearing of the target after ``h``
+steps, the minimum runs over the arc's prefix that keeps ``c + safety_margin``
+from every body, ``o_j`` is the distance after the first step to obstacle or AGV
+``j`` (bodies are assumed still), ``R`` the influence radius and ``c`` the
+collision distance. An arc blocked at its first step scores
+``collision_weight`` plus its repulsion, a last resort.
+It reads only the ego-frame observation, like a learned decentralised policy.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+from agv_torchrl.envs.agv_env import AGVEnv
+
+
+class PotentialFieldPolicy(TensorDictModuleBase):
+    """Greedy time-to-go controller with obstacle and AGV repulsion.
+
+    Args:
+        env: the :class:`~agv_torchrl.envs.AGVEnv` whose action table, timing and
+            observation layout the policy uses (discrete-action envs only).
+        horizon: number of steps each action's arc is rolled forward.
+        influence_radius: distance under which obstacles and AGVs repel.
+        repulsion_weight: weight of the repulsive term.
+        collision_weight: penalty of an action whose next position is within
+            ``collision_distance + safety_margin`` of a body.
+        safety_margin: extra distance kept from bodies.
+        observation_key: where the observation is read.
+        action_key: where the action is written.
+
+    Examples:
+        >>> from agv_torchrl.envs import AGVEnv
+        >>> from agv_torchrl.envs.metrics import episode_metrics
+        >>> env = AGVEnv(num_envs=64, seed=0)
+        >>> td = env.rollout(25, PotentialFieldPolicy(env), break_when_any_done=False)
+        >>> bool(episode_metrics(td)["coverage"].mean() > 0.9)
+        True
+    """
+
+    def __init__(
+        self,
+        env: AGVEnv,
+        *,
+        horizon: int = 6,
+        influence_radius: float = 0.15,
+        repulsion_weight: float = 0.5,
+        collision_weight: float = 10.0,
+        safety_margin: float = 0.015,
+        observation_key: NestedKey = ("agents", "observation"),
+        action_key: NestedKey = ("agents", "action"),
+    ) -> None:
+        super().__init__()
+        if env.continuous_actions:
+            raise ValueError("continuous_actions=True: PotentialFieldPolicy picks table rows")
+        if influence_radius <= env.collision_distance:
+            raise ValueError(
+                f"influence_radius={influence_radius!r}: expected > collision_distance "
+                f"({env.collision_distance})"
+            )
+        self.in_keys = [observation_key]
+        self.out_keys = [action_key]
+        self.register_buffer("table", env.action_table.clone())
+        self.dt = env.dt
+        self.layout = env.observation_layout()
+        self.categorical = env.categorical_actions
+        self.collision_distance = min(env.collision_distance, env.agent_collision_distance)
+        self.max_speed = float(env.action_table[:, 0].max())
+        self.max_angular_speed = float(env.action_table[:, 1].abs().max())
+        self.influence_radius = influence_radius
+        self.repulsion_weight = repulsion_weight
+        self.collision_weight = collision_weight
+        self.safety_margin = safety_margin
+        if horizon < 1:
+            raise ValueError(f"horizon={horizon!r}: expected an integer >= 1")
+        points, headings = self._arcs(horizon)
+        self.register_buffer("arc_points", points)
+        self.register_buffer("arc_headings", headings)
+
+    def _arcs(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ego-frame positions ``[A, H, 2]`` and headings ``[A, H]`` along each action's arc."""
+        speed, omega = self.table[:, 0], self.table[:, 1]
+        points, headings = [], []
+        pos = torch.zeros(self.table.shape[0], 2, device=self.table.device)
+        heading = torch.zeros(self.table.shape[0], device=self.table.device)
+        for _ in range(horizon):  # the same Euler step as the env
+            pos = pos + (speed * self.dt).unsqueeze(-1) * torch.stack((heading.cos(), heading.sin()), -1)
+            heading = heading + omega * self.dt
+            points.append(pos)
+            headings.append(heading)
+        return torch.stack(points, 1), torch.stack(headings, 1)
+
+    def _detour(self, target: torch.Tensor, bodies: torch.Tensor) -> torch.Tensor:
+        """Replaces a target hidden behind a body by the tangent point that passes it.
+
+        Twice: the nearest body that blocks the straight line to the (current)
+        goal sends the goal to its tangent at ``collision_distance + 2 margin``.
+        """
+        keep_out = self.collision_distance + 2 * self.safety_margin
+        goal_bearing = torch.atan2(target[..., 1], target[..., 0])
+        goal_distance = target.norm(dim=-1)
+        body_distance = bodies.norm(dim=-1)  # [..., n, K]
+        body_bearing = torch.atan2(bodies[..., 1], bodies[..., 0])
+        half = torch.asin((keep_out / body_distance.clamp_min(1e-6)).clamp(max=1.0))
+        tangent = (body_distance**2 - keep_out**2).clamp_min(0).sqrt().clamp_min(2 * keep_out)
+        for _ in range(2):
+            diff = torch.atan2(
+                (goal_bearing[..., None] - body_bearing).sin(),
+                (goal_bearing[..., None] - body_bearing).cos(),
+            )
+            blocking = (diff.abs() < half) & (body_distance < goal_distance[..., None])
+            nearest = body_distance.masked_fill(~blocking, float("inf")).argmin(-1, keepdim=True)
+            side = torch.where(diff.gather(-1, nearest) >= 0, 1.0, -1.0)
+            bearing = body_bearing.gather(-1, nearest) + side * half.gather(-1, nearest)
+            blocked = blocking.any(-1)
+            goal_bearing = torch.where(blocked, bearing.squeeze(-1), goal_bearing)
+            goal_distance = torch.where(
+                blocked, tangent.gather(-1, nearest).squeeze(-1), goal_distance
+            )
+        return goal_distance.unsqueeze(-1) * torch.stack(
+            (goal_bearing.cos(), goal_bearing.sin()), -1
+        )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        obs = tensordict.get(self.in_keys[0])
+        target = obs[..., self.layout["target"]][..., :2]  # [..., n, 2], ego frame
+        bodies = torch.cat(
+            (obs[..., self.layout["obstacles"]], obs[..., self.layout["agents"]]), -1
+        ).unflatten(-1, (-1, 3))[..., :2]  # [..., n, K, 2]
+        if bodies.shape[-2]:
+            target = self._detour(target, bodies)
+        H = self.arc_points.shape[1]
+        # target relative to each arc pose, rotated into that pose's frame: [..., n, A, H, 2]
+        rel = target[..., None, None, :] - self.arc_points
+        c, s = self.arc_headings.cos(), self.arc_headings.sin()
+        gx = c * rel[..., 0] + s * rel[..., 1]
+        gy = -s * rel[..., 0] + c * rel[..., 1]
+        elapsed = torch.arange(1, H + 1, device=obs.device) * self.dt
+        to_go = (
+            elapsed
+            + torch.hypot(gx, gy) / self.max_speed
+            + torch.atan2(gy, gx).abs() / self.max_angular_speed
+        )
+        if bodies.shape[-2]:
+            # distance of every arc point to every body: [..., n, K, A, H]
+            gaps = (bodies[..., None, None, :] - self.arc_points).norm(dim=-1)
+            R, col = self.influence_radius, self.collision_distance
+            hit = (gaps <= col + self.safety_margin).any(-3)  # [..., n, A, H]
+            # only the arc's collision-free prefix counts toward the target
+            blocked = hit.cumsum(-1) > 0
+            to_go = to_go.masked_fill(blocked, float("inf"))
+            push = ((R - gaps).clamp_min(0) / (R - col)) ** 2
+            repulsion = push[..., 0].sum(-2)  # at the first step
+            score = to_go.amin(-1) + self.repulsion_weight * repulsion
+            # an arc blocked at its first step: only as a last resort
+            score = torch.where(blocked[..., 0], self.collision_weight + repulsion, score)
+        else:
+            score = to_go.amin(-1)  # [..., n, A]
+        choice = score.argmin(-1)
+        if self.categorical:
+            action = choice
+        else:
+            action = torch.nn.functional.one_hot(choice, self.table.shape[0]).to(obs.dtype)
+        tensordict.set(self.out_keys[0], action)
+        return tensordict

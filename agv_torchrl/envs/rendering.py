@@ -1,0 +1,128 @@
+"""RGB frames of one world (AGVs with heading, targets, obstacles, trails) and GIFs.
+
+Frames are drawn from the ground truth a rollout carries (``("agents", "info")``
+and ``("obstacles", "position")``), so any rollout or collector batch can be
+rendered after the fact.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw
+from tensordict import TensorDictBase
+
+_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34)]
+
+
+def render_frames(
+    rollout: TensorDictBase,
+    *,
+    world: int = 0,
+    arena_size: float = 1.0,
+    goal_radius: float = 0.1,
+    collision_distance: float = 0.07,
+    n_moving_obstacles: int = 0,
+    size: int = 256,
+) -> list[np.ndarray]:
+    """Renders the time steps of one world of a rollout ``[..., T]`` as RGB frames.
+
+    Args:
+        rollout: a rollout with a time dimension last in its batch size
+            (``env.rollout`` output, shape ``[num_envs, T]``) or ``[T]``.
+        world: which world to draw when the rollout has a leading world dimension.
+        arena_size, goal_radius, collision_distance: drawing scale; pass the env's.
+        n_moving_obstacles: the last ones of the obstacle list are drawn hollow.
+        size: frame width and height in pixels.
+
+    Returns:
+        ``T + 1`` frames (the initial state, then one per step), ``uint8 [size, size, 3]``.
+
+    Examples:
+        >>> from agv_torchrl.envs import AGVEnv
+        >>> env = AGVEnv(num_envs=2, n_agents=2, seed=0)
+        >>> frames = render_frames(env.rollout(5), size=64)
+        >>> len(frames), frames[0].shape, frames[0].dtype
+        (6, (64, 64, 3), dtype('uint8'))
+    """
+    if rollout.batch_dims == 2:
+        rollout = rollout[world]
+    elif rollout.batch_dims != 1:
+        raise ValueError(
+            f"rollout of batch size {tuple(rollout.batch_size)}: expected [T] or [num_envs, T]"
+        )
+    first = rollout[0]
+    positions = torch.cat(
+        (first["agents", "info", "position"][None], rollout["next", "agents", "info", "position"])
+    ).cpu()
+    headings = torch.cat(
+        (first["agents", "info", "heading"][None], rollout["next", "agents", "info", "heading"])
+    ).cpu()
+    targets = torch.cat(
+        (first["agents", "info", "target"][None], rollout["next", "agents", "info", "target"])
+    ).cpu()
+    reached = torch.cat(
+        (first["agents", "info", "reached"][None], rollout["next", "agents", "info", "reached"])
+    ).cpu()
+    obstacles = torch.cat(
+        (first["obstacles", "position"][None], rollout["next", "obstacles", "position"])
+    ).cpu()
+    done = rollout["next", "done"].squeeze(-1).cpu()
+
+    scale = size / (2 * arena_size)
+
+    def px(point) -> tuple[float, float]:
+        return (float(point[0]) + arena_size) * scale, (arena_size - float(point[1])) * scale
+
+    frames = []
+    start = 0
+    for t in range(positions.shape[0]):
+        image = Image.new("RGB", (size, size), (250, 250, 250))
+        draw = ImageDraw.Draw(image)
+        n_obs = obstacles.shape[1]
+        r_obs = max(collision_distance * scale, 2)
+        for j in range(n_obs):
+            x, y = px(obstacles[t, j])
+            moving = j >= n_obs - n_moving_obstacles
+            draw.ellipse((x - r_obs, y - r_obs, x + r_obs, y + r_obs),
+                         outline=(60, 60, 60), fill=None if moving else (60, 60, 60), width=2)
+        for i in range(positions.shape[1]):
+            color = _COLORS[i % len(_COLORS)]
+            tx, ty = px(targets[t, i])
+            r_goal = goal_radius * scale
+            draw.ellipse((tx - r_goal, ty - r_goal, tx + r_goal, ty + r_goal), outline=color, width=2)
+            trail = [px(p) for p in positions[start : t + 1, i]]
+            if len(trail) > 1:
+                draw.line(trail, fill=color, width=1)
+            x, y = px(positions[t, i])
+            r = max(0.04 * scale, 3)
+            draw.ellipse((x - r, y - r, x + r, y + r), fill=color if not reached[t, i] else (0, 200, 0))
+            h = float(headings[t, i])
+            draw.line((x, y, x + 2 * r * math.cos(h), y - 2 * r * math.sin(h)), fill=(0, 0, 0), width=2)
+        frames.append(np.asarray(image))
+        if t >= 1 and bool(done[t - 1]):
+            start = t + 1  # the episode ended at this frame: the next one starts afresh
+    return frames
+
+
+def write_gif(frames: list[np.ndarray], path: str | Path, *, fps: int = 10) -> Path:
+    """Writes RGB frames to an animated GIF and returns its path.
+
+    Examples:
+        >>> import tempfile, os
+        >>> frames = [np.zeros((8, 8, 3), np.uint8), np.full((8, 8, 3), 255, np.uint8)]
+        >>> p = write_gif(frames, os.path.join(tempfile.mkdtemp(), "a.gif"))
+        >>> p.suffix
+        '.gif'
+    """
+    if not frames:
+        raise ValueError("frames is empty: expected at least one RGB frame")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    return path
