@@ -1,0 +1,173 @@
+"""Checkpoints: save and resume a training run, and load a trained policy for reuse."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+if TYPE_CHECKING:
+    from agv_torchrl.envs import AGVEnv
+    from agv_torchrl.trainer import Trainer
+
+log = logging.getLogger(__name__)
+FORMAT_VERSION = 1
+
+
+def save_state(trainer: Trainer, name: str) -> Path:
+    """Writes ``<run>/checkpoints/<name>.pt`` and refreshes ``last.pt`` (+ ``last_buffer/``).
+
+    Files are written to a temporary name and renamed, so a crash mid-write never
+    leaves a truncated checkpoint behind.
+    """
+    directory = trainer.checkpoint_dir
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {
+        "format_version": FORMAT_VERSION,
+        "config": trainer.cfg.to_dict(),
+        "loss": trainer.loss.state_dict(),
+        "optim_actor": trainer.optim_actor.state_dict(),
+        "optim_critic": trainer.optim_critic.state_dict(),
+        "counters": dict(trainer.counters),
+        "torch_rng": torch.get_rng_state(),
+        "env_rng": trainer.env.rng.get_state(),
+        "sampler_beta": getattr(trainer.buffer.sampler, "beta", None),
+    }
+    path = directory / f"{name}.pt"
+    _atomic_save(state, path)
+    _atomic_save(state, directory / "last.pt")
+    if trainer.cfg.checkpoint.save_buffer:
+        tmp = directory / "last_buffer.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        trainer.buffer.dumps(tmp)
+        final = directory / "last_buffer"
+        shutil.rmtree(final, ignore_errors=True)
+        tmp.rename(final)
+    return path
+
+
+def _atomic_save(obj: Any, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+def _read(path: str | Path) -> dict:
+    path = Path(path)
+    if path.is_dir():
+        path = path / "checkpoints" / "last.pt" if (path / "checkpoints").is_dir() else path / "last.pt"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"checkpoint {str(path)!r} does not exist: expected a .pt file written by agv-train "
+            "(<run>/checkpoints/last.pt or episode_N.pt) or a run directory"
+        )
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
+        raise ValueError(
+            f"{str(path)!r} is not an agv_torchrl checkpoint of format {FORMAT_VERSION}"
+        )
+    state["path"] = path
+    return state
+
+
+def load_state(trainer: Trainer, path: str | Path) -> dict:
+    """Restores networks, targets, optimisers, counters and the buffer into ``trainer``.
+
+    Returns the RNG states, which the trainer applies once its collector exists.
+    """
+    state = _read(path)
+    trainer.loss.load_state_dict(state["loss"])
+    trainer.optim_actor.load_state_dict(state["optim_actor"])
+    trainer.optim_critic.load_state_dict(state["optim_critic"])
+    trainer.counters.update(state["counters"])
+    buffer_dir = state["path"].parent / "last_buffer"
+    if buffer_dir.is_dir():
+        trainer.buffer.loads(buffer_dir)
+    else:
+        log.warning("no replay buffer next to %s: resuming with an empty buffer", state["path"])
+    if state.get("sampler_beta") is not None:
+        trainer.buffer.sampler.beta = state["sampler_beta"]
+    return state
+
+
+@dataclass
+class TrainedPolicy:
+    """A trained policy and the scenario it was trained on.
+
+    Attributes:
+        policy: the deterministic actor, a TensorDictModule reading
+            ``("agents", "observation")`` and writing ``("agents", "action")``.
+        config: the run's :class:`~agv_torchrl.config.Config`.
+        counters: episodes, frames and updates at the checkpoint.
+    """
+
+    policy: TensorDictModuleBase
+    config: Any
+    counters: dict
+
+    def make_env(self, num_envs: int = 1, seed: int = 0, **overrides) -> AGVEnv:
+        """The :class:`~agv_torchrl.envs.AGVEnv` the policy was trained on."""
+        from agv_torchrl.trainer import make_env
+
+        return make_env(self.config, num_envs=num_envs, seed=seed, **overrides)
+
+
+def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPolicy:
+    """Loads a checkpoint written by ``agv-train`` for use in other code.
+
+    Args:
+        path: a ``.pt`` checkpoint or a run directory (its ``last.pt`` is used).
+        device: where to put the policy (default: the run's device, or CPU if
+            CUDA is unavailable).
+
+    Examples:
+        >>> import tempfile
+        >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
+        >>> from agv_torchrl.trainer import Trainer
+        >>> cfg = Config(train=TrainConfig(episodes=4, num_envs=4, progress=False),
+        ...              eval=EvalConfig(interval=0, episodes=4))
+        >>> cfg.logger.backend = "none"
+        >>> run = tempfile.mkdtemp()
+        >>> _ = Trainer(cfg, run).train()
+        >>> trained = load_checkpoint(run)
+        >>> env = trained.make_env(num_envs=3, seed=1)
+        >>> trained.policy(env.reset())["agents", "action"].shape
+        torch.Size([3, 2, 10])
+    """
+    from agv_torchrl.config import Config, config_from_dict
+    from agv_torchrl.trainer import make_env, make_learner
+
+    state = _read(path)
+    cfg: Config = config_from_dict(state["config"])
+    if device is not None:
+        cfg.device = device
+    elif cfg.device.startswith("cuda") and not torch.cuda.is_available():
+        cfg.device = "cpu"
+    env = make_env(cfg, num_envs=1, seed=0)
+    actor, _, _, loss = make_learner(cfg, env)
+    loss.load_state_dict(state["loss"])
+    loss.actor_network_params.to_module(actor)
+    policy = _Deterministic(actor)
+    return TrainedPolicy(policy=policy, config=cfg, counters=state["counters"])
+
+
+class _Deterministic(TensorDictModuleBase):
+    """Runs the wrapped actor in ``ExplorationType.DETERMINISTIC``."""
+
+    def __init__(self, actor: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.actor = actor
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = list(actor.out_keys)
+
+    @torch.no_grad()
+    def forward(self, tensordict):
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return self.actor(tensordict)

@@ -1,0 +1,269 @@
+"""Structured config: the dataclass schema behind ``conf/`` (Hydra's ConfigStore).
+
+Field names equal the constructor arguments of the components they feed.
+Validation lives in ``__post_init__``; it runs when the entry points turn the
+composed config into these objects (``OmegaConf.to_object``), before any work.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
+from agv_torchrl.envs.dynamics import KINEMATICS
+from agv_torchrl.modules.distributions import GRADIENTS
+from agv_torchrl.objectives.maddpg import ACTOR_UPDATES
+
+LOGGERS = ("csv", "tensorboard", "wandb", "none")
+ALGORITHMS = ("ddpg", "ddpg_per", "maddpg", "maddpg_per")
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and 0 < value < math.inf):
+        raise ValueError(f"{name}={value!r}: expected a finite number > 0")
+
+
+def _choice(name: str, value: Any, allowed: tuple) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r}: expected one of {allowed}")
+
+
+@dataclass
+class EnvConfig:
+    """Arguments of :class:`~agv_torchrl.envs.AGVEnv` (scenario, dynamics, reward)."""
+
+    n_agents: int = 2
+    n_obstacles: int = 2
+    n_moving_obstacles: int = 1
+    max_steps: int = 25
+    kinematics: str = "unicycle"
+    dt: float = 0.1
+    continuous_actions: bool = False
+    arena_size: float = 1.0
+    goal_radius: float = 0.1
+    collision_distance: float = 0.07
+    agent_collision_distance: float = 0.07
+    min_target_distance: float = 0.3
+    max_target_distance: float = 0.8
+    reach_margin: float = 0.7
+    obstacle_clearance: float = 0.3
+    obstacles_on_path: bool = True
+    obstacle_speed: float = 0.1
+    arrival_reward: float = 100.0
+    distance_weight: float = 1.0
+    pre_arrival_radius: float = 2.0
+    progress_weight: float = 10.0
+    collision_penalty: float = 10.0
+    proximity_weight: float = 1.0
+    pre_collision_radius: float = 0.15
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_agents, int) or self.n_agents < 1:
+            raise ValueError(f"env.n_agents={self.n_agents!r}: expected an integer >= 1")
+        for name in ("n_obstacles", "n_moving_obstacles"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"env.{name}={getattr(self, name)!r}: expected an integer >= 0")
+        if self.max_steps < 1:
+            raise ValueError(f"env.max_steps={self.max_steps!r}: expected an integer >= 1")
+        _choice("env.kinematics", self.kinematics, KINEMATICS)
+        _positive("env.dt", self.dt)
+
+
+@dataclass
+class AlgoConfig:
+    """The learner: networks, loss and optimiser (defaults: the original MADDPG's)."""
+
+    name: str = "maddpg_per"
+    centralised: bool = True
+    share_params: bool = False
+    actor_update: str = "per_agent"
+    gradient: str = "gumbel"
+    temperature: float = 1.0
+    noise_sigma: float = 0.1
+    num_cells: int = 64
+    depth: int = 2
+    lr_actor: float = 0.01
+    lr_critic: float = 0.01
+    gamma: float = 0.95
+    tau: float = 0.01
+    max_grad_norm: float = 0.5
+    logit_penalty: float = 1e-3
+
+    def __post_init__(self) -> None:
+        _choice("algo.name", self.name, ALGORITHMS)
+        _choice("algo.actor_update", self.actor_update, ACTOR_UPDATES)
+        _choice("algo.gradient", self.gradient, GRADIENTS)
+        for name in ("lr_actor", "lr_critic", "temperature", "max_grad_norm"):
+            _positive(f"algo.{name}", getattr(self, name))
+        if not 0 <= self.gamma <= 1:
+            raise ValueError(f"algo.gamma={self.gamma!r}: expected a value in [0, 1]")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"algo.tau={self.tau!r}: expected a value in (0, 1]")
+        if self.num_cells < 1 or self.depth < 0:
+            raise ValueError(
+                f"algo.num_cells={self.num_cells!r}, algo.depth={self.depth!r}: expected "
+                "num_cells >= 1 and depth >= 0"
+            )
+        if self.noise_sigma < 0 or self.logit_penalty < 0:
+            raise ValueError(
+                f"algo.noise_sigma={self.noise_sigma!r}, algo.logit_penalty="
+                f"{self.logit_penalty!r}: expected values >= 0"
+            )
+
+
+@dataclass
+class BufferConfig:
+    """Arguments of :func:`~agv_torchrl.data.make_replay_buffer`."""
+
+    sampler: str = "rank"
+    capacity: int = 1_000_000
+    alpha: float = 0.6
+    beta: float = 0.4
+    offset: float = 0.442
+    eps: float = 1e-6
+    reduction: str = "max"
+
+    def __post_init__(self) -> None:
+        _choice("buffer.sampler", self.sampler, SAMPLERS)
+        _choice("buffer.reduction", self.reduction, REDUCTIONS)
+        if self.sampler == "proportional" and self.reduction == "agent0":
+            raise ValueError(
+                "buffer.reduction='agent0' needs buffer.sampler='rank' (TorchRL's "
+                "PrioritizedSampler has no per-agent selection)"
+            )
+        if self.capacity < 1:
+            raise ValueError(f"buffer.capacity={self.capacity!r}: expected an integer >= 1")
+        if self.alpha < 0 or self.beta < 0:
+            raise ValueError(
+                f"buffer.alpha={self.alpha!r}, buffer.beta={self.beta!r}: expected values >= 0"
+            )
+        if not 0 <= self.offset <= 1:
+            raise ValueError(f"buffer.offset={self.offset!r}: expected a value in [0, 1]")
+
+
+@dataclass
+class TrainConfig:
+    """The training budget and schedule (counted in episodes, as the paper does)."""
+
+    episodes: int = 30_000
+    num_envs: int = 50
+    batch_size: int = 1024
+    update_every: int = 100
+    learning_starts: int | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "num_envs", "batch_size", "update_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"train.{name}={value!r}: expected an integer >= 1")
+        if self.episodes % self.num_envs:
+            raise ValueError(
+                f"train.episodes={self.episodes!r}: expected a multiple of train.num_envs="
+                f"{self.num_envs!r} (every batch holds one episode of each world)"
+            )
+        if self.learning_starts is not None and self.learning_starts < 0:
+            raise ValueError(
+                f"train.learning_starts={self.learning_starts!r}: expected >= 0 or null"
+            )
+
+    @property
+    def start_after(self) -> int:
+        """Transitions collected before the first update (default ``batch_size * 25``)."""
+        return self.batch_size * 25 if self.learning_starts is None else self.learning_starts
+
+
+@dataclass
+class EvalConfig:
+    """Periodic deterministic evaluation on held-out seeds."""
+
+    interval: int = 1000
+    episodes: int = 200
+    seed: int = 1_000_003
+
+    def __post_init__(self) -> None:
+        if self.interval < 0 or self.episodes < 1:
+            raise ValueError(
+                f"eval.interval={self.interval!r}, eval.episodes={self.episodes!r}: expected "
+                "interval >= 0 (0: only at the end) and episodes >= 1"
+            )
+
+
+@dataclass
+class CheckpointConfig:
+    """When checkpoints are written (``last.pt`` always holds the latest)."""
+
+    interval: int = 5000
+    save_buffer: bool = True
+
+    def __post_init__(self) -> None:
+        if self.interval < 0:
+            raise ValueError(
+                f"checkpoint.interval={self.interval!r}: expected >= 0 (0: only at the end)"
+            )
+
+
+@dataclass
+class LoggerConfig:
+    """Which TorchRL logger receives the scalars (``metrics.csv`` is always written)."""
+
+    backend: str = "csv"
+    project: str = "agv_torchrl"
+    wandb_mode: str = "offline"
+
+    def __post_init__(self) -> None:
+        _choice("logger.backend", self.backend, LOGGERS)
+
+
+@dataclass
+class Config:
+    """The whole run."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    seed: int = 0
+    device: str = "cpu"
+    resume: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
+        if not (self.device == "cpu" or self.device.startswith("cuda")):
+            raise ValueError(f"device={self.device!r}: expected 'cpu', 'cuda' or 'cuda:N'")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def register_configs() -> None:
+    """Registers the schemas in Hydra's ConfigStore (called by the entry points)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="config_schema", node=Config)
+    cs.store(group="env", name="env_schema", node=EnvConfig)
+    cs.store(group="algo", name="algo_schema", node=AlgoConfig)
+    cs.store(group="buffer", name="buffer_schema", node=BufferConfig)
+    cs.store(group="logger", name="logger_schema", node=LoggerConfig)
+
+
+def config_from_dict(data: dict) -> Config:
+    """Rebuilds (and validates) a :class:`Config` from :meth:`Config.to_dict` output.
+
+    Examples:
+        >>> config_from_dict(Config().to_dict()).algo.name
+        'maddpg_per'
+    """
+    sections = {
+        "env": EnvConfig, "algo": AlgoConfig, "buffer": BufferConfig, "train": TrainConfig,
+        "eval": EvalConfig, "checkpoint": CheckpointConfig, "logger": LoggerConfig,
+    }
+    kwargs = {k: sections[k](**v) if k in sections else v for k, v in data.items()}
+    return Config(**kwargs)

@@ -1,0 +1,54 @@
+"""A one-hot categorical whose reparametrised sample is a straight-through Gumbel-softmax."""
+
+from __future__ import annotations
+
+import torch
+from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy
+
+GRADIENTS = ("gumbel", "pass_through")
+
+
+class GumbelOneHotCategorical(OneHotCategorical):
+    """TorchRL's :class:`~torchrl.modules.distributions.OneHotCategorical` with a temperature.
+
+    ``rsample`` returns a hard one-hot sample (what the env accepts) whose gradient
+    is that of the relaxed Gumbel-softmax sample at ``temperature`` (the original
+    MADDPG's relaxation, made straight-through). ``gradient="pass_through"``
+    instead uses TorchRL's pass-through strategy (the softmax's gradient).
+
+    Examples:
+        >>> logits = torch.zeros(3, 10, requires_grad=True)
+        >>> d = GumbelOneHotCategorical(logits=logits, temperature=0.5)
+        >>> a = d.rsample()
+        >>> a.sum(-1).tolist(), a.requires_grad
+        ([1.0, 1.0, 1.0], True)
+    """
+
+    def __init__(
+        self,
+        logits: torch.Tensor | None = None,
+        probs: torch.Tensor | None = None,
+        *,
+        temperature: float = 1.0,
+        gradient: str = "gumbel",
+        **kwargs,
+    ) -> None:
+        if gradient not in GRADIENTS:
+            raise ValueError(f"gradient={gradient!r}: expected one of {GRADIENTS}")
+        if not temperature > 0:
+            raise ValueError(f"temperature={temperature!r}: expected > 0")
+        super().__init__(
+            logits=logits, probs=probs, grad_method=ReparamGradientStrategy.PassThrough, **kwargs
+        )
+        self.temperature = temperature
+        self.gradient = gradient
+
+    def rsample(self, sample_shape: torch.Size | None = None) -> torch.Tensor:
+        if self.gradient == "pass_through":
+            return super().rsample(sample_shape)
+        shape = torch.Size([]) if sample_shape is None else torch.Size(sample_shape)
+        logits = self.logits.expand(*shape, *self.logits.shape)
+        gumbel = -torch.empty_like(logits).exponential_().log()
+        soft = torch.softmax((logits + gumbel) / self.temperature, dim=-1)
+        hard = torch.nn.functional.one_hot(soft.argmax(-1), soft.shape[-1]).to(soft.dtype)
+        return hard + soft - soft.detach()

@@ -1,0 +1,188 @@
+"""DDPG and MADDPG losses for the AGV world: one code path, TorchRL's ``DDPGLoss`` underneath."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, dispatch
+from torchrl.objectives import DDPGLoss, ValueEstimators
+from torchrl.objectives.utils import distance_loss
+
+ACTOR_UPDATES = ("joint", "per_agent")
+
+
+class MADDPGLoss(DDPGLoss):
+    """TorchRL's :class:`~torchrl.objectives.DDPGLoss` with the multi-agent pieces it lacks.
+
+    * Multi-agent keys are set (``("agents", "reward")``, ``("agents", "done")``,
+      ``("agents", "terminated")``, ``("agents", "state_action_value")``).
+    * The priority written to ``("agents", "td_error")`` is ``|delta|`` per AGV
+      (TorchRL writes the squared error); the replay buffer reduces it over AGVs.
+    * Importance weights ``[batch]`` (``"priority_weight"``) weight the per-AGV
+      losses ``[batch, n_agents]``.
+    * ``actor_update="per_agent"`` is the original MADDPG update: in AGV i's
+      actor loss only AGV i's action comes from its current policy, the others'
+      come from the buffer. ``"joint"`` re-runs every actor, as ``DDPGLoss`` does.
+      With decentralised critics both are the same.
+    * ``logit_penalty * mean(logits ** 2)`` is added to the actor loss (the
+      original MADDPG's regulariser of discrete actors).
+
+    Args:
+        actor_network: the actor (writes ``("agents", "action")``).
+        value_network: the critic (writes ``("agents", "state_action_value")``).
+        n_agents: number of AGVs.
+        gamma: discount factor.
+        actor_update: ``"joint"`` or ``"per_agent"``.
+        centralised: whether the critic is centralised (``per_agent`` needs it to matter).
+        logit_penalty: weight of the logit regulariser (discrete actors).
+        logits_key: where the actor writes its logits (``None``: no penalty).
+        loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+
+    Examples:
+        >>> from agv_torchrl.envs import AGVEnv
+        >>> from agv_torchrl.modules import make_actor, make_critic
+        >>> env = AGVEnv(num_envs=8, n_agents=2, seed=0)
+        >>> actor, _ = make_actor(env.full_action_spec, n_agents=2,
+        ...                       observation_dim=env.obs_dim, continuous=False)
+        >>> critic = make_critic(n_agents=2, observation_dim=env.obs_dim, action_dim=10,
+        ...                      centralised=True)
+        >>> loss = MADDPGLoss(actor, critic, n_agents=2, gamma=0.95)
+        >>> td = add_agent_done(env.rollout(5, actor).reshape(-1))
+        >>> out = loss(td)
+        >>> sorted(k for k in out.keys() if k.startswith("loss"))
+        ['loss_actor', 'loss_value']
+        >>> td["agents", "td_error"].shape
+        torch.Size([40, 2])
+    """
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        value_network: TensorDictModule,
+        *,
+        n_agents: int,
+        gamma: float,
+        actor_update: str = "per_agent",
+        centralised: bool = True,
+        logit_penalty: float = 0.0,
+        logits_key=("agents", "logits"),
+        loss_function: str = "l2",
+    ) -> None:
+        if actor_update not in ACTOR_UPDATES:
+            raise ValueError(f"actor_update={actor_update!r}: expected one of {ACTOR_UPDATES}")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma={gamma!r}: expected a value in [0, 1]")
+        if logit_penalty < 0:
+            raise ValueError(f"logit_penalty={logit_penalty!r}: expected >= 0")
+        super().__init__(
+            actor_network, value_network, loss_function=loss_function, delay_actor=True,
+            delay_value=True,
+        )
+        self.set_keys(
+            reward=("agents", "reward"),
+            done=("agents", "done"),
+            terminated=("agents", "terminated"),
+            state_action_value=("agents", "state_action_value"),
+            priority=("agents", "td_error"),
+        )
+        self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+        self.n_agents = n_agents
+        self.actor_update = actor_update
+        self.centralised = centralised
+        self.logit_penalty = logit_penalty
+        self.logits_key = logits_key
+        self.action_key = actor_network.out_keys[0]
+
+    def _weights(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        weights = self._maybe_get_priority_weight(tensordict)
+        if weights is None:
+            return None
+        return weights.reshape(-1, 1)  # [batch] -> [batch, 1], broadcast over agents
+
+    def _weighted_mean(self, loss: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+        if weights is None:
+            return loss.mean()
+        return (loss * weights).sum() / (weights.sum() * loss.shape[-1])
+
+    def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        td_copy = tensordict.select(*self.value_network.in_keys, strict=False).detach()
+        with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
+            self.value_network(td_copy)
+        predicted = td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)  # [B, n]
+        target = self.value_estimator.value_estimate(
+            tensordict, target_params=self._cached_target_params
+        ).squeeze(-1)
+        loss = distance_loss(predicted, target, loss_function=self.loss_function)
+        delta = (predicted - target).detach()
+        tensordict.set(self.tensor_keys.priority, delta.abs(), inplace=True)
+        loss = self._weighted_mean(loss, self._weights(tensordict))
+        return loss, {"td_error": delta.abs().mean(), "pred_value": predicted.detach().mean()}
+
+    def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        td_copy = tensordict.select(
+            *self.actor_in_keys, *self.value_exclusive_keys, strict=False
+        ).detach()
+        buffer_action = tensordict.get(self.action_key)
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td_copy = self.actor_network(td_copy)
+        if self.actor_update == "per_agent" and self.centralised and self.n_agents > 1:
+            value = self._per_agent_value(td_copy, buffer_action)
+        else:
+            with self._cached_detached_value_params.to_module(
+                self.value_network, preserve_module_state=False
+            ):
+                td_copy = self.value_network(td_copy)
+            value = td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)
+        loss = self._weighted_mean(-value, self._weights(tensordict))
+        metadata = {}
+        if self.logit_penalty and self.logits_key is not None and self.logits_key in td_copy.keys(True):
+            penalty = td_copy.get(self.logits_key).pow(2).mean()
+            loss = loss + self.logit_penalty * penalty
+            metadata["logit_penalty"] = penalty.detach()
+        return loss, metadata
+
+    def _per_agent_value(self, td_copy: TensorDictBase, buffer_action: torch.Tensor) -> torch.Tensor:
+        """``Q_i(o, a_1, .., pi_i(o_i), .., a_n)`` for every ``i`` in one batched pass."""
+        n = self.n_agents
+        policy_action = td_copy.get(self.action_key)  # [B, n, A]
+        own = torch.eye(n, dtype=torch.bool, device=policy_action.device)  # [copy, agent]
+        mixed = torch.where(
+            own[:, :, None], policy_action.unsqueeze(1), buffer_action.detach().unsqueeze(1)
+        )  # [B, copy, n, A]
+        copies = td_copy.unsqueeze(1).expand(td_copy.shape[0], n).clone(False)
+        copies.set(self.action_key, mixed)
+        with self._cached_detached_value_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            copies = self.value_network(copies)
+        value = copies.get(self.tensor_keys.state_action_value).squeeze(-1)  # [B, copy, n]
+        return value.diagonal(dim1=1, dim2=2)  # [B, n]: copy i, agent i
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        loss_value, metadata = self.loss_value(tensordict)
+        loss_actor, metadata_actor = self.loss_actor(tensordict)
+        return TensorDict(
+            {"loss_actor": loss_actor, "loss_value": loss_value, **metadata, **metadata_actor},
+            batch_size=[],
+        )
+
+
+def add_agent_done(tensordict: TensorDictBase, group: str = "agents") -> TensorDictBase:
+    """Copies the root ``done``/``terminated`` of ``"next"`` into the agent group.
+
+    TorchRL's value estimators need the done flags shaped like the per-agent
+    reward ``[*B, n, 1]``; the env writes them once per world ``[*B, 1]``.
+
+    Examples:
+        >>> td = TensorDict({("next", "done"): torch.ones(4, 1, dtype=torch.bool),
+        ...                  ("next", "terminated"): torch.zeros(4, 1, dtype=torch.bool),
+        ...                  ("next", "agents", "reward"): torch.zeros(4, 2, 1)}, batch_size=[4])
+        >>> add_agent_done(td)["next", "agents", "done"].shape
+        torch.Size([4, 2, 1])
+    """
+    reward = tensordict.get(("next", group, "reward"))
+    for key in ("done", "terminated"):
+        flag = tensordict.get(("next", key))
+        tensordict.set(("next", group, key), flag.unsqueeze(-2).expand(reward.shape))
+    return tensordict

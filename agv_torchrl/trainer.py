@@ -1,0 +1,335 @@
+"""The training loop: build the components, collect, update, evaluate, log, checkpoint.
+
+Plain Python (no Hydra): :func:`agv_torchrl.train.main` composes the config and calls
+:class:`Trainer`. One batch is one episode of each of the ``train.num_envs``
+worlds (the training env runs with ``terminate_on_completion=False``, so every
+episode lasts ``max_steps`` and the worlds stay in lockstep); after each batch
+the learner does one update per ``train.update_every`` collected transitions.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import signal
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SoftUpdate
+
+from agv_torchrl.checkpoint import load_state, save_state
+from agv_torchrl.config import Config
+from agv_torchrl.data import make_replay_buffer
+from agv_torchrl.envs import AGVEnv
+from agv_torchrl.envs.metrics import episode_metrics, summarize
+from agv_torchrl.modules import make_actor, make_critic
+from agv_torchrl.objectives import MADDPGLoss, add_agent_done
+
+log = logging.getLogger(__name__)
+
+METRIC_COLUMNS = (
+    "episode", "frames", "updates", "reward", "coverage", "collision_rate",
+    "loss_actor", "loss_value", "fps", "eval_reward", "eval_coverage", "eval_collision_rate",
+)
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised when a loss becomes NaN or infinite; the last good checkpoint is kept."""
+
+
+def make_env(cfg: Config, *, num_envs: int, seed: int, **overrides) -> AGVEnv:
+    """The :class:`AGVEnv` a config describes."""
+    kwargs = asdict(cfg.env) | overrides
+    return AGVEnv(num_envs=num_envs, seed=seed, device=cfg.device, **kwargs)
+
+
+def make_learner(cfg: Config, env: AGVEnv):
+    """Actor, exploration policy, critic and loss for ``cfg.algo`` on ``env``."""
+    algo = cfg.algo
+    action_dim = env.full_action_spec["agents", "action"].shape[-1]
+    actor, explore = make_actor(
+        env.full_action_spec,
+        n_agents=env.n_agents,
+        observation_dim=env.obs_dim,
+        continuous=env.continuous_actions,
+        share_params=algo.share_params,
+        num_cells=algo.num_cells,
+        depth=algo.depth,
+        temperature=algo.temperature,
+        gradient=algo.gradient,
+        noise_sigma=algo.noise_sigma,
+        device=cfg.device,
+    )
+    critic = make_critic(
+        n_agents=env.n_agents,
+        observation_dim=env.obs_dim,
+        action_dim=action_dim,
+        centralised=algo.centralised,
+        share_params=algo.share_params,
+        num_cells=algo.num_cells,
+        depth=algo.depth,
+        device=cfg.device,
+    )
+    loss = MADDPGLoss(
+        actor,
+        critic,
+        n_agents=env.n_agents,
+        gamma=algo.gamma,
+        actor_update=algo.actor_update,
+        centralised=algo.centralised,
+        logit_penalty=0.0 if env.continuous_actions else algo.logit_penalty,
+    )
+    return actor, explore, critic, loss
+
+
+@torch.no_grad()
+def evaluate_policy(policy, env: AGVEnv, *, episodes: int, seed: int) -> dict[str, torch.Tensor]:
+    """Per-episode metrics of ``episodes`` deterministic episodes on seeded worlds.
+
+    ``env`` must have ``terminate_on_completion=False`` so that each world runs
+    exactly one ``max_steps`` episode; worlds are run in chunks of ``env.num_envs``.
+    """
+    if env.terminate_on_completion:
+        raise ValueError("evaluate_policy needs an env with terminate_on_completion=False")
+    env.set_seed(seed)
+    chunks = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(math.ceil(episodes / env.num_envs)):
+            rollout = env.rollout(env.max_steps, policy, break_when_any_done=False)
+            chunks.append(episode_metrics(rollout))
+    return {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0]}
+
+
+class Trainer:
+    """Trains one algorithm on one scenario and writes everything to ``run_dir``.
+
+    Args:
+        cfg: the validated run config.
+        run_dir: where ``metrics.csv``, ``curves.png``, checkpoints and logs go.
+
+    Examples:
+        >>> import tempfile
+        >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
+        >>> cfg = Config(train=TrainConfig(episodes=8, num_envs=4, batch_size=32,
+        ...                                learning_starts=64, progress=False),
+        ...              eval=EvalConfig(interval=0, episodes=4))
+        >>> cfg.logger.backend = "none"
+        >>> summary = Trainer(cfg, tempfile.mkdtemp()).train()
+        >>> summary["episode"], summary["updates"] > 0
+        (8, True)
+    """
+
+    def __init__(self, cfg: Config, run_dir: str | Path) -> None:
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(cfg.seed)
+        self.env = make_env(cfg, num_envs=cfg.train.num_envs, seed=cfg.seed,
+                            terminate_on_completion=False)
+        self.eval_env = make_env(cfg, num_envs=min(cfg.eval.episodes, 500), seed=cfg.eval.seed,
+                                 terminate_on_completion=False, validate_actions=False)
+        self.actor, self.explore, self.critic, self.loss = make_learner(cfg, self.env)
+        self.target_updater = SoftUpdate(self.loss, tau=cfg.algo.tau)
+        self.optim_actor = torch.optim.Adam(
+            list(self.loss.actor_network_params.values(True, True)), lr=cfg.algo.lr_actor
+        )
+        self.optim_critic = torch.optim.Adam(
+            list(self.loss.value_network_params.values(True, True)), lr=cfg.algo.lr_critic
+        )
+        self.buffer = make_replay_buffer(
+            cfg.buffer.sampler,
+            capacity=cfg.buffer.capacity,
+            batch_size=cfg.train.batch_size,
+            alpha=cfg.buffer.alpha,
+            beta=cfg.buffer.beta,
+            offset=cfg.buffer.offset,
+            eps=cfg.buffer.eps,
+            reduction=cfg.buffer.reduction,
+            device=cfg.device,
+        )
+        self.counters = {"episode": 0, "frames": 0, "updates": 0, "pending": 0, "batches": 0}
+        self._stop_signal: int | None = None
+        self.frames_per_batch = cfg.train.num_envs * self.env.max_steps
+        self.metrics_path = self.run_dir / "metrics.csv"
+        self.checkpoint_dir = self.run_dir / "checkpoints"
+        resumed = None
+        if cfg.resume:
+            resumed = load_state(self, cfg.resume)
+        self.collector = Collector(
+            self.env,
+            self.explore,
+            frames_per_batch=self.frames_per_batch,
+            total_frames=-1,
+            reset_at_each_iter=True,
+            exploration_type=ExplorationType.RANDOM,
+        )
+        if resumed is not None:
+            # the collector's first reset drew from the env's generator: rewind it so
+            # the next batch starts exactly where the interrupted run would have
+            self.env.rng.set_state(resumed["env_rng"])
+            torch.set_rng_state(resumed["torch_rng"])
+        self.logger = self._make_logger()
+
+    # ----------------------------------------------------------------- logging
+    def _make_logger(self):
+        backend = self.cfg.logger.backend
+        if backend == "none":
+            return None
+        from torchrl.record import loggers
+
+        name = f"{self.cfg.algo.name}_seed{self.cfg.seed}"
+        if backend == "csv":
+            return loggers.CSVLogger(exp_name=name, log_dir=str(self.run_dir / "logs"))
+        if backend == "tensorboard":
+            return loggers.TensorboardLogger(exp_name=name, log_dir=str(self.run_dir / "logs"))
+        return loggers.WandbLogger(
+            exp_name=name, save_dir=str(self.run_dir), project=self.cfg.logger.project,
+            offline=self.cfg.logger.wandb_mode == "offline",
+        )
+
+    def _write_row(self, row: dict) -> None:
+        new = not self.metrics_path.exists()
+        with self.metrics_path.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+            if new:
+                writer.writeheader()
+            writer.writerow({k: row.get(k, "") for k in METRIC_COLUMNS})
+        if self.logger is not None:
+            for key, value in row.items():
+                if key != "episode" and value != "" and value is not None:
+                    self.logger.log_scalar(key, float(value), step=row["episode"])
+
+    # -------------------------------------------------------------- the loop
+    def _update(self) -> dict[str, float]:
+        algo = self.cfg.algo
+        batch = self.buffer.sample()
+        losses = self.loss(batch)
+        for name in ("loss_value", "loss_actor"):
+            if not torch.isfinite(losses[name]):
+                raise NonFiniteLossError(
+                    f"{name} is {losses[name].item()} at update {self.counters['updates']} "
+                    f"(episode {self.counters['episode']}); the last good checkpoint in "
+                    f"{self.checkpoint_dir} is kept"
+                )
+        self.optim_critic.zero_grad()
+        losses["loss_value"].backward()
+        torch.nn.utils.clip_grad_norm_(self.optim_critic.param_groups[0]["params"], algo.max_grad_norm)
+        self.optim_critic.step()
+        self.optim_actor.zero_grad()
+        losses["loss_actor"].backward()
+        torch.nn.utils.clip_grad_norm_(self.optim_actor.param_groups[0]["params"], algo.max_grad_norm)
+        self.optim_actor.step()
+        self.target_updater.step()
+        if self.cfg.buffer.sampler != "uniform":
+            self.buffer.update_tensordict_priority(batch)
+        self.counters["updates"] += 1
+        return {"loss_actor": losses["loss_actor"].item(), "loss_value": losses["loss_value"].item()}
+
+    def _anneal_beta(self) -> None:
+        sampler = self.buffer.sampler
+        if self.cfg.buffer.sampler == "uniform":
+            return
+        progress = self.counters["episode"] / self.cfg.train.episodes
+        beta0 = self.cfg.buffer.beta
+        sampler.beta = beta0 + (1.0 - beta0) * min(progress, 1.0)
+
+    def _process_batch(self, data: TensorDictBase) -> dict:
+        data = add_agent_done(data.reshape(-1))
+        self.buffer.extend(data)
+        self.counters["frames"] += data.numel()
+        self.counters["episode"] += self.cfg.train.num_envs
+        self.counters["batches"] += 1
+        row = {"episode": self.counters["episode"], "frames": self.counters["frames"]}
+        row.update({k: v for k, v in summarize(episode_metrics(data)).items()
+                    if k in ("reward", "coverage", "collision_rate")})
+        losses = []
+        if self.counters["frames"] >= self.cfg.train.start_after:
+            self.counters["pending"] += data.numel()
+            self._anneal_beta()
+            while self.counters["pending"] >= self.cfg.train.update_every:
+                self.counters["pending"] -= self.cfg.train.update_every
+                losses.append(self._update())
+        if losses:
+            row["loss_actor"] = sum(x["loss_actor"] for x in losses) / len(losses)
+            row["loss_value"] = sum(x["loss_value"] for x in losses) / len(losses)
+        row["updates"] = self.counters["updates"]
+        return row
+
+    def _crossed(self, interval: int, before: int) -> bool:
+        return interval > 0 and before // interval != self.counters["episode"] // interval
+
+    def evaluate(self) -> dict[str, float]:
+        """Deterministic evaluation on the held-out seeds (``eval.seed``)."""
+        metrics = evaluate_policy(
+            self.actor, self.eval_env, episodes=self.cfg.eval.episodes, seed=self.cfg.eval.seed
+        )
+        return summarize(metrics)
+
+    def train(self) -> dict:
+        """Runs until ``train.episodes``; returns the last row of metrics plus the run paths."""
+        from tqdm.auto import tqdm
+
+        cfg = self.cfg
+        previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def on_signal(signum, frame):  # finish the batch, checkpoint, stop
+            self._stop_signal = signum
+
+        for s in previous:
+            try:
+                signal.signal(s, on_signal)
+            except ValueError:  # not the main thread (e.g. a joblib worker)
+                previous = {}
+                break
+        bar = tqdm(total=cfg.train.episodes, initial=self.counters["episode"], unit="ep",
+                   disable=not cfg.train.progress, dynamic_ncols=True)
+        row: dict = {}
+        start, start_frames = time.perf_counter(), self.counters["frames"]
+        try:
+            for data in self.collector:
+                if self.counters["episode"] >= cfg.train.episodes:
+                    break
+                before = self.counters["episode"]
+                row = self._process_batch(data)
+                elapsed = time.perf_counter() - start
+                row["fps"] = (self.counters["frames"] - start_frames) / max(elapsed, 1e-9)
+                last = self.counters["episode"] >= cfg.train.episodes
+                if last or self._crossed(cfg.eval.interval, before):
+                    ev = self.evaluate()
+                    row.update(eval_reward=ev["reward"], eval_coverage=ev["coverage"],
+                               eval_collision_rate=ev["collision_rate"])
+                self._write_row(row)
+                bar.update(cfg.train.num_envs)
+                bar.set_postfix(fps=f"{row['fps']:.0f}", reward=f"{row['reward']:.1f}",
+                                cov=f"{row['coverage']:.2f}", col=f"{row['collision_rate']:.3f}")
+                if last or self._crossed(cfg.checkpoint.interval, before):
+                    self.save(f"episode_{self.counters['episode']}")
+                if self._stop_signal is not None:
+                    log.warning("signal %s: checkpointing and stopping", self._stop_signal)
+                    self.save("interrupted")
+                    break
+                if last:
+                    break
+        finally:
+            bar.close()
+            self.collector.shutdown()
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        self._finish()
+        return {**row, **self.counters, "run_dir": str(self.run_dir)}
+
+    def _finish(self) -> None:
+        from agv_torchrl.plotting import plot_training_curves
+
+        if self.metrics_path.exists():
+            plot_training_curves(self.metrics_path, self.run_dir / "curves.png")
+
+    def save(self, name: str) -> Path:
+        """Writes ``checkpoints/<name>.pt`` and ``checkpoints/last.pt`` (with the buffer)."""
+        return save_state(self, name)

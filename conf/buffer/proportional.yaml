@@ -1,0 +1,5 @@
+# TorchRL's proportional prioritized replay (PrioritizedSampler, a C++ sum tree).
+defaults:
+  - buffer_schema
+sampler: proportional
+alpha: 0.6

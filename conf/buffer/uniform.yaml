@@ -1,0 +1,4 @@
+# Uniform replay (TorchRL's RandomSampler).
+defaults:
+  - buffer_schema
+sampler: uniform

@@ -1,0 +1,22 @@
+# agv-train's primary config. Every key is described in docs/configuration.md;
+# the schema (types, defaults, validation) is agv_torchrl/config.py.
+defaults:
+  - config_schema
+  - env: dual_agv
+  - buffer: uniform
+  - algo: maddpg_per   # each algo preset picks its buffer (override it with buffer=...)
+  - logger: csv
+  - _self_
+
+seed: 0
+device: cpu
+resume: null
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.runtime.choices.algo}_${hydra.runtime.choices.env}_seed${seed}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.runtime.choices.env}/${hydra.runtime.choices.algo}/seed${seed}
+  job:
+    chdir: false

@@ -1,0 +1,4 @@
+# One AGV (the paper's N=1).
+defaults:
+  - env_schema
+n_agents: 1

@@ -1,0 +1,4 @@
+# TorchRL's csv logger.
+defaults:
+  - logger_schema
+backend: csv

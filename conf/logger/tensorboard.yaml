@@ -1,0 +1,4 @@
+# TorchRL's tensorboard logger.
+defaults:
+  - logger_schema
+backend: tensorboard
