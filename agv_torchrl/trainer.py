@@ -156,6 +156,9 @@ class Trainer:
         self.counters = {"episode": 0, "frames": 0, "updates": 0, "pending": 0, "batches": 0}
         self._stop_signal: int | None = None
         self.frames_per_batch = cfg.train.num_envs * self.env.max_steps
+        # ground truth, obstacle positions and collector ids stay out of the buffer
+        self.unreplayed_keys = [("agents", "info"), ("next", "agents", "info"), "obstacles",
+                                ("next", "obstacles"), "collector"]
         self.metrics_path = self.run_dir / "metrics.csv"
         self.checkpoint_dir = self.run_dir / "checkpoints"
         resumed = None
@@ -241,7 +244,7 @@ class Trainer:
 
     def _process_batch(self, data: TensorDictBase) -> dict:
         data = add_agent_done(data.reshape(-1))
-        self.buffer.extend(data)
+        self.buffer.extend(data.exclude(*self.unreplayed_keys))
         self.counters["frames"] += data.numel()
         self.counters["episode"] += self.cfg.train.num_envs
         self.counters["batches"] += 1

@@ -24,6 +24,9 @@ class GumbelOneHotCategorical(OneHotCategorical):
         ([1.0, 1.0, 1.0], True)
     """
 
+    # ProbabilisticActor draws ``rsample()`` (differentiable) only when this is set
+    has_rsample = True
+
     def __init__(
         self,
         logits: torch.Tensor | None = None,
@@ -44,11 +47,14 @@ class GumbelOneHotCategorical(OneHotCategorical):
         self.gradient = gradient
 
     def rsample(self, sample_shape: torch.Size | None = None) -> torch.Tensor:
-        if self.gradient == "pass_through":
-            return super().rsample(sample_shape)
         shape = torch.Size([]) if sample_shape is None else torch.Size(sample_shape)
         logits = self.logits.expand(*shape, *self.logits.shape)
-        gumbel = -torch.empty_like(logits).exponential_().log()
-        soft = torch.softmax((logits + gumbel) / self.temperature, dim=-1)
-        hard = torch.nn.functional.one_hot(soft.argmax(-1), soft.shape[-1]).to(soft.dtype)
-        return hard + soft - soft.detach()
+        if self.gradient == "pass_through":
+            soft = torch.softmax(logits, dim=-1)
+            hard = self.sample(shape).to(soft.dtype)
+        else:
+            gumbel = -torch.empty_like(logits).exponential_().log()
+            soft = torch.softmax((logits + gumbel) / self.temperature, dim=-1)
+            hard = torch.nn.functional.one_hot(soft.argmax(-1), soft.shape[-1]).to(soft.dtype)
+        # (soft - soft.detach()) is exactly zero: the value stays an exact one-hot
+        return hard + (soft - soft.detach())

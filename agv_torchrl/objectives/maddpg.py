@@ -36,6 +36,7 @@ class MADDPGLoss(DDPGLoss):
         centralised: whether the critic is centralised (``per_agent`` needs it to matter).
         logit_penalty: weight of the logit regulariser (discrete actors).
         logits_key: where the actor writes its logits (``None``: no penalty).
+        action_key: where the actor writes its action.
         loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
 
     Examples:
@@ -66,6 +67,7 @@ class MADDPGLoss(DDPGLoss):
         centralised: bool = True,
         logit_penalty: float = 0.0,
         logits_key=("agents", "logits"),
+        action_key=("agents", "action"),
         loss_function: str = "l2",
     ) -> None:
         if actor_update not in ACTOR_UPDATES:
@@ -91,7 +93,7 @@ class MADDPGLoss(DDPGLoss):
         self.centralised = centralised
         self.logit_penalty = logit_penalty
         self.logits_key = logits_key
-        self.action_key = actor_network.out_keys[0]
+        self.action_key = action_key
 
     def _weights(self, tensordict: TensorDictBase) -> torch.Tensor | None:
         weights = self._maybe_get_priority_weight(tensordict)
