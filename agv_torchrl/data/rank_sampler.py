@@ -1,0 +1,889 @@
+"""Rank-based prioritized replay for TorchRL replay buffers.
+
+The sampler keeps an exact ranking of all stored priorities (rank 1 = largest)
+and samples entry ``i`` with probability
+
+.. math::
+
+    P(i) = (1 - \\text{offset}) \\frac{\\text{rank}_i^{-\\alpha}}{\\sum_{k=1}^{N} k^{-\\alpha}}
+           + \\frac{\\text{offset}}{N}.
+
+See ``docs/replay.md`` for the derivation and for the data structure that keeps
+the ranks exact at a cost comparable to TorchRL's C++ sum tree.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler
+from torchrl.data.replay_buffers.storages import Storage
+
+__all__ = ["RankPrioritizedSampler"]
+
+logger = logging.getLogger(__name__)
+
+#: Reductions accepted by ``RankPrioritizedSampler(reduction=...)``.
+REDUCTIONS = ("max", "min", "mean", "median", "agent0")
+
+# An ordering key packs (priority descending, slot ascending) into one int64:
+# the high 32 bits hold ``_TOP - float32_bits(priority)`` (the bit pattern of
+# a non-negative float32 is monotone in its value), the low 32 bits the slot.
+# Sorting keys ascending therefore sorts by priority descending, ties broken
+# by the smaller slot index, and every key is unique.
+_SLOT_BITS = 32
+_SLOT_MASK = (1 << _SLOT_BITS) - 1
+_TOP = 0x7FFFFFFF
+
+# the per-slot table holds -1 for an empty slot, else the entry's key, with
+# the sign bit set while the entry sits in the recent set (a key never has
+# all of its 63 low bits set, so a flagged key is never -1)
+_RECENT_FLAG = np.int64(-(2**63))
+_KEY_MASK = np.int64(2**63 - 1)
+_STATE_VERSION = 1
+_METADATA_FILE = "rank_sampler_metadata.json"
+_PRIORITY_FILE = "rank_sampler_priority.npy"
+
+
+class _Agent0Reduction(str):
+    """The ``"agent0"`` reduction name.
+
+    It compares, hashes and serialises as the plain string ``"agent0"``. Only
+    its formatting differs, so that the ``NotImplementedError`` TorchRL raises
+    when its own buffers try to apply it (TorchRL only knows max, min, mean,
+    median and sum) tells the user what to do instead.
+    """
+
+    def __format__(self, format_spec: str) -> str:
+        return (
+            "agent0 (a RankPrioritizedSampler-only reduction that TorchRL's "
+            "TensorDictReplayBuffer.update_tensordict_priority/add cannot apply: "
+            "pass the unreduced per-agent priorities to "
+            "rb.update_priority(td['index'], td[priority_key]) instead, "
+            "the sampler reduces them itself)"
+        )
+
+
+def _as_reduction(reduction: str) -> str:
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"reduction must be one of {REDUCTIONS}, got reduction={reduction!r}")
+    if reduction == "agent0":
+        return _Agent0Reduction("agent0")
+    return str(reduction)
+
+
+def _check_alpha(alpha: float) -> float:
+    alpha = float(alpha)
+    if not (alpha >= 0 and math.isfinite(alpha)):
+        raise ValueError(f"alpha must be a finite number >= 0, got alpha={alpha}")
+    return alpha
+
+
+def _check_offset(offset: float) -> float:
+    offset = float(offset)
+    if not 0.0 <= offset <= 1.0:
+        raise ValueError(f"offset must lie in [0, 1], got offset={offset}")
+    return offset
+
+
+def _check_beta(beta: float) -> float:
+    beta = float(beta)
+    if not (beta >= 0 and math.isfinite(beta)):
+        raise ValueError(f"beta must be a finite number >= 0, got beta={beta}")
+    return beta
+
+
+def _check_eps(eps: float) -> float:
+    eps = float(eps)
+    if not (eps >= 0 and math.isfinite(eps)):
+        raise ValueError(f"eps must be a finite number >= 0, got eps={eps}")
+    return eps
+
+
+def _splice(a: np.ndarray, drop: np.ndarray | None, b: np.ndarray) -> np.ndarray:
+    """Sorted ``a`` without the sorted positions ``drop``, merged with sorted ``b``.
+
+    Few positions are dropped per update, so the kept runs of ``a`` are sliced
+    straight into the concatenation; numpy's timsort then merges the runs in
+    linear time.
+    """
+    if drop is not None and len(drop):
+        if len(drop) <= 64:
+            pieces, start = [], 0
+            for p in drop.tolist():
+                pieces.append(a[start:p])
+                start = p + 1
+            pieces.append(a[start:])
+        else:
+            keep = np.ones(len(a), dtype=bool)
+            keep[drop] = False
+            pieces = [a[keep]]
+        pieces.append(b)
+        return np.sort(np.concatenate(pieces), kind="stable")
+    if not len(a):
+        return b
+    if not len(b):
+        return a
+    return np.sort(np.concatenate((a, b)), kind="stable")
+
+
+class _RankLaw:
+    """The rank weights ``k ** -alpha`` and their cumulative sums ``C(k)``.
+
+    ``C(k) = sum_{j<=k} j ** -alpha`` is tabulated exactly (float64 cumulative
+    sum) up to ``k0 = 65536`` and continued beyond by its Euler-Maclaurin
+    expansion anchored at ``k0``, whose truncation error there is far below
+    float64 rounding. This keeps the table small (cache-resident) whatever the
+    capacity.
+    """
+
+    K0 = 1 << 16
+
+    def __init__(self, alpha: float, kmax: int) -> None:
+        self.alpha = alpha
+        self.b = 1.0 - alpha
+        self.k0 = min(int(kmax), self.K0)
+        ranks = np.arange(1, self.k0 + 1, dtype=np.float64)
+        self.table = np.cumsum(ranks**-alpha)
+        self.const = float(self.table[-1]) - float(self._expansion(np.float64(self.k0)))
+
+    def _primitive(self, x: np.ndarray) -> np.ndarray:
+        """``(x ** (1 - alpha) - 1) / (1 - alpha)`` (``log x`` at ``alpha = 1``), stable near 1."""
+        if self.b == 0.0:
+            return np.log(x)
+        return np.expm1(self.b * np.log(x)) / self.b
+
+    def _inverse_primitive(self, y: np.ndarray) -> np.ndarray:
+        if self.b == 0.0:
+            return np.exp(y)
+        return np.exp(np.log1p(np.maximum(self.b * y, -1.0 + 1e-16)) / self.b)
+
+    def _expansion(self, x: np.ndarray) -> np.ndarray:
+        a = self.alpha
+        f = x**-a
+        return (
+            self._primitive(x)
+            + 0.5 * f
+            - a * f / (12.0 * x)
+            + a * (a + 1) * (a + 2) * f / (720.0 * x**3)
+        )
+
+    def cdf(self, k: np.ndarray) -> np.ndarray:
+        """``C(k)`` for an int64 array ``k >= 0`` (``C(0) = 0``)."""
+        small = k <= self.k0
+        if small.all():
+            return np.where(k > 0, self.table[np.maximum(k - 1, 0)], 0.0)
+        out = np.empty(k.shape, dtype=np.float64)
+        ks = k[small]
+        out[small] = np.where(ks > 0, self.table[np.maximum(ks - 1, 0)], 0.0)
+        out[~small] = self.const + self._expansion(k[~small].astype(np.float64))
+        return out
+
+    def total(self, n: int) -> float:
+        return float(self.cdf(np.array([n], dtype=np.int64))[0])
+
+    def draw(self, v: np.ndarray, n: int) -> np.ndarray:
+        """Inverse CDF: the rank ``k`` with ``C(k-1) < v * C(n) <= C(k)`` for uniforms ``v``."""
+        t = v * self.total(n)
+        if n <= self.k0:
+            return np.searchsorted(self.table[:n], t, side="left").astype(np.int64) + 1
+        # C(k) ~ const + F(k + 1/2): invert that, then check each guess exactly
+        guess = self._inverse_primitive(t - self.const) - 0.5
+        k = np.clip(np.ceil(guess), 1, n).astype(np.int64)
+        in_table = t <= self.table[-1]
+        if in_table.any():
+            k[in_table] = np.searchsorted(self.table, t[in_table], side="left") + 1
+        bad = (self.cdf(k) < t) | (self.cdf(k - 1) >= t)
+        if bad.any():
+            k[bad] = self._bisect(t[bad], n)
+        return k
+
+    def _bisect(self, t: np.ndarray, n: int) -> np.ndarray:
+        """Smallest ``k`` in ``[1, n]`` with ``C(k) >= t`` (exact, slow path)."""
+        lo = np.ones(t.shape, dtype=np.int64)
+        hi = np.full(t.shape, n, dtype=np.int64)
+        while (lo < hi).any():
+            mid = (lo + hi) // 2
+            right = self.cdf(mid) >= t
+            hi = np.where(right, mid, hi)
+            lo = np.where(right, lo, mid + 1)
+        return lo
+
+
+class RankPrioritizedSampler(PrioritizedSampler):
+    r"""Rank-based prioritized sampler, exact at every sample, for any TorchRL buffer.
+
+    Entries are ranked by priority (rank 1 = largest ``priority + eps``, ties
+    broken by the smaller storage index) and entry ``i`` among the ``N`` stored
+    ones is drawn with probability
+
+    ``P(i) = (1 - offset) * rank_i ** -alpha / sum_{k=1..N} k ** -alpha + offset / N``,
+
+    a mixture of the rank (Zipf-like) distribution with the uniform one, which
+    keeps every probability above ``offset / N``. ``alpha = 0`` or
+    ``offset = 1`` gives uniform sampling. The importance-sampling weights
+    ``w_i = (N * P(i)) ** -beta`` are divided by their maximum over the buffer
+    (reached by the lowest-ranked entry) and returned under
+    ``"priority_weight"``, the key read by TorchRL's losses (``DDPGLoss``...).
+
+    It subclasses :class:`~torchrl.data.PrioritizedSampler` so that TorchRL's
+    buffers treat it as a prioritized sampler (``update_tensordict_priority``,
+    priority initialisation of pre-filled storages, trainers' hooks), but it
+    replaces everything that touches the sum tree: priorities live in a large
+    array sorted by priority, a small sorted set of recently updated entries
+    and the sorted positions of the large array's stale entries, so that the
+    entry at any global rank is found by binary searches and the ranks are
+    exact after every ``update_priority`` (see ``docs/replay.md``).
+
+    New entries (``extend``, ``add``, ``mark_update``) get the largest priority
+    seen so far; a slot overwritten when the storage wraps around takes the new
+    entry's priority. Priorities are stored in float32, on the CPU; sampled
+    indices and weights are moved to the storage's device.
+
+    Args:
+        max_capacity: the storage capacity (number of slots).
+        alpha: rank exponent, ``>= 0``. The paper (Table 2) uses 0.6.
+        offset: weight of the uniform component, in ``[0, 1]``. The paper uses
+            0.442.
+        beta: importance-sampling exponent, ``>= 0``; anneal it with the
+            :attr:`beta` setter or a TorchRL ``ParameterScheduler``.
+        eps: added to every priority (``|TD error| + eps``) before ranking.
+        reduction: how a per-entry priority with extra dimensions (for instance
+            ``("agents", "td_error")`` of shape ``[batch, n_agents]``) is reduced
+            to one number per entry: ``"max"``, ``"min"``, ``"mean"``,
+            ``"median"`` or ``"agent0"`` (the value of agent 0, ``value[:, 0]``:
+            reproduces the paper's DDPG-per, which ranked by one AGV's critic).
+            TorchRL's ``TensorDictReplayBuffer.update_tensordict_priority``
+            applies the reduction itself and only knows the first four; with
+            ``"agent0"`` pass the unreduced priorities to
+            ``rb.update_priority(td["index"], td[priority_key])``, which reduces
+            them here.
+
+    Keyword Args:
+        fold_threshold: the size of the recent set beyond which it is merged
+            into the sorted array (O(N) work). Defaults to
+            ``max(1024, 32 * sqrt(max_capacity))``, which balances the O(N)
+            merge against the O(recent) work of each update.
+        device: device of the returned indices and weights. Defaults to the
+            storage's device.
+
+    Raises:
+        ValueError: if ``alpha < 0``, ``offset`` is outside ``[0, 1]``,
+            ``beta < 0``, ``eps < 0`` or ``reduction`` is unknown; in
+            :meth:`update_priority`, for NaN, infinite or negative priorities.
+        RuntimeError: when sampling an empty buffer.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from agv_torchrl.data import RankPrioritizedSampler
+        >>> sampler = RankPrioritizedSampler(100, alpha=0.6, offset=0.442, beta=0.4)
+        >>> rb = TensorDictReplayBuffer(
+        ...     storage=LazyTensorStorage(100),
+        ...     sampler=sampler,
+        ...     priority_key=("agents", "td_error"),
+        ...     batch_size=8,
+        ...     generator=torch.Generator().manual_seed(0),
+        ... )
+        >>> data = TensorDict({"obs": torch.arange(10.0).unsqueeze(-1)}, [10])
+        >>> _ = rb.extend(data)
+        >>> batch = rb.sample()
+        >>> batch["priority_weight"].shape
+        torch.Size([8])
+        >>> # per-agent TD errors, reduced over the agents by "max"
+        >>> batch["agents", "td_error"] = torch.rand(8, 3)
+        >>> rb.update_tensordict_priority(batch)
+        >>> probs = sampler.probabilities()[:10]
+        >>> bool(torch.isclose(probs.sum(), torch.tensor(1.0, dtype=probs.dtype)))
+        True
+    """
+
+    def __init__(
+        self,
+        max_capacity: int,
+        alpha: float = 0.6,
+        offset: float = 0.442,
+        beta: float = 0.4,
+        eps: float = 1e-8,
+        reduction: str = "max",
+        *,
+        fold_threshold: int | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
+        # PrioritizedSampler.__init__ is deliberately not called: it allocates
+        # the C++ sum and min trees, which this sampler does not use.
+        max_capacity = int(max_capacity)
+        if not 1 <= max_capacity < 2**31:
+            raise ValueError(
+                f"max_capacity must lie in [1, 2**31), got max_capacity={max_capacity}"
+            )
+        self._max_capacity = max_capacity
+        self._alpha = _check_alpha(alpha)
+        self._offset = _check_offset(offset)
+        self._beta = _check_beta(beta)
+        self._eps = _check_eps(eps)
+        self.reduction = _as_reduction(reduction)
+        self.dtype = torch.float32
+        self._max_priority_within_buffer = False
+        self._device = torch.device(device) if device is not None else None
+        if fold_threshold is None:
+            fold_threshold = max(1024, int(32 * math.sqrt(max_capacity)))
+        fold_threshold = int(fold_threshold)
+        if fold_threshold < 1:
+            raise ValueError(f"fold_threshold must be >= 1, got fold_threshold={fold_threshold}")
+        self._fold_threshold = fold_threshold
+        self._build_rank_table()
+        self._init()
+
+    # ------------------------------------------------------------------ setup
+    def _init(self) -> None:
+        """Resets all priorities (the buffer calls it through ``_empty``)."""
+        # per slot: -1 if empty, else the ordering key of its entry, with the
+        # sign bit set while the entry is in the recent set (one int64 lookup)
+        self._slot = np.full(self._max_capacity, -1, dtype=np.int64)
+        self._n = 0
+        self._max_raw: float | None = None
+        # sorted array of keys (as of the last fold) and the sorted positions
+        # of its stale entries
+        self._sorted = np.empty(0, dtype=np.int64)
+        self._sorted_t = torch.from_numpy(self._sorted)
+        self._stale = np.empty(0, dtype=np.int64)
+        # recent entries: sorted keys, and for each the number of valid
+        # entries of the sorted array that rank above it
+        self._recent = np.empty(0, dtype=np.int64)
+        self._above = np.empty(0, dtype=np.int64)
+        self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        # sorted-array keys and positions returned by the last sample: the
+        # following update_priority finds the entries to mark stale there
+        self._last_keys = np.empty(0, dtype=np.int64)
+        self._last_pos = np.empty(0, dtype=np.int64)
+        self._marked: Any = None
+
+    def _empty(self) -> None:
+        self._init()
+
+    def _build_rank_table(self) -> None:
+        self._law = _RankLaw(self._alpha, self._max_capacity)
+
+    # ------------------------------------------------------------- properties
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(max_capacity={self._max_capacity}, alpha={self._alpha}, "
+            f"offset={self._offset}, beta={self._beta}, eps={self._eps}, "
+            f"reduction={str.__str__(self.reduction)!r}, size={self._n})"
+        )
+
+    @property
+    def size(self) -> int:
+        """Number of entries that hold a priority (``N`` in the formula)."""
+        return self._n
+
+    @property
+    def max_size(self) -> int:
+        return self._max_capacity
+
+    @property
+    def device(self) -> torch.device:
+        """Device of the returned tensors when it is not taken from the storage."""
+        return self._device if self._device is not None else torch.device("cpu")
+
+    @property
+    def alpha(self) -> float:
+        """Rank exponent; setting it rebuilds the O(capacity) cumulative table."""
+        return self._alpha
+
+    @alpha.setter
+    def alpha(self, value: float) -> None:
+        value = _check_alpha(value)
+        if value != self._alpha:
+            self._alpha = value
+            self._build_rank_table()
+
+    @property
+    def offset(self) -> float:
+        """Weight of the uniform component of the mixture, in ``[0, 1]``."""
+        return self._offset
+
+    @offset.setter
+    def offset(self, value: float) -> None:
+        self._offset = _check_offset(value)
+
+    @property
+    def beta(self) -> float:
+        """Importance-sampling exponent; anneal it by setting it (or with a ``ParameterScheduler``)."""
+        return self._beta
+
+    @beta.setter
+    def beta(self, value: float) -> None:
+        self._beta = _check_beta(value)
+
+    @property
+    def default_priority(self) -> float:
+        """Priority given to new entries: the largest priority seen so far (1.0 at first)."""
+        return 1.0 if self._max_raw is None else self._max_raw
+
+    def _maybe_init_from_storage(self, storage: Storage | None) -> None:
+        # the parent rebuilds its trees here; priorities stay on the CPU
+        return
+
+    # ------------------------------------------------------------ write side
+    def add(self, index: int | torch.Tensor) -> None:
+        self._new_entries(index)
+
+    def extend(self, index: torch.Tensor | tuple) -> None:
+        self._new_entries(index)
+
+    def mark_update(self, index: int | torch.Tensor, *, storage: Storage | None = None) -> None:
+        """Gives the written slots the current maximum priority (called by the writer)."""
+        self.update_priority(index, self.default_priority, storage=storage)
+        # the buffer calls ``extend``/``add`` with this same object right after
+        self._marked = index
+
+    def _new_entries(self, index: Any) -> None:
+        marked, self._marked = self._marked, None
+        if index is marked:
+            return
+        self.update_priority(index, self.default_priority)
+
+    def reduce(self, priority: torch.Tensor) -> torch.Tensor:
+        """Reduces a ``[batch, ...]`` priority to ``[batch]`` with :attr:`reduction`.
+
+        Args:
+            priority: per-entry priorities with at least one dimension; all the
+                dimensions after the first one are reduced.
+
+        Returns:
+            A one-dimensional tensor of length ``priority.shape[0]``.
+        """
+        priority = torch.as_tensor(priority)
+        if priority.ndim == 0:
+            return priority.reshape(1)
+        flat = priority.reshape(priority.shape[0], -1)
+        if flat.shape[1] == 1:
+            return flat[:, 0]
+        if self.reduction == "max":
+            return flat.max(dim=1).values
+        if self.reduction == "min":
+            return flat.min(dim=1).values
+        if self.reduction == "mean":
+            return flat.float().mean(dim=1) if not flat.is_floating_point() else flat.mean(dim=1)
+        if self.reduction == "median":
+            return flat.median(dim=1).values
+        return flat[:, 0]  # agent0
+
+    @torch.no_grad()
+    def update_priority(
+        self,
+        index: int | torch.Tensor,
+        priority: float | torch.Tensor,
+        *,
+        storage: Storage | None = None,
+    ) -> None:
+        """Sets the priority of the entries at ``index``; ranks are exact at the next sample.
+
+        Args:
+            index: storage indices (int, sequence or tensor; ``-1`` entries, used
+                by TorchRL's ``MaxValueWriter`` for "no write", are skipped).
+                For multi-dimensional storages, an ``[n, storage.ndim]`` tensor
+                or a tuple of index tensors.
+            priority: a number (applied to every index), a ``[n]`` tensor or a
+                ``[n, ...]`` tensor reduced over its trailing dimensions with
+                :attr:`reduction`. When an index appears several times, its
+                last priority is kept.
+
+        Keyword Args:
+            storage: the storage, needed only for multi-dimensional indices.
+
+        Raises:
+            ValueError: if a priority is NaN, infinite or negative, or the
+                shapes of ``index`` and ``priority`` do not match.
+            IndexError: if an index is outside ``[0, max_capacity)``.
+        """
+        idx = self._flat_index(index, storage)
+        n = idx.shape[0]
+        value = self._priority_values(priority, n)
+        keep = idx >= 0
+        if not keep.all():
+            idx, value = idx[keep], value[keep]
+            n = idx.shape[0]
+        if n == 0:
+            return
+        if int(idx.max()) >= self._max_capacity:
+            bad = idx[idx >= self._max_capacity]
+            raise IndexError(
+                f"index {int(bad[0])} is out of range for a sampler of max_capacity="
+                f"{self._max_capacity} ({len(bad)} such indices)"
+            )
+        self._check_values(value, idx)
+        if n > 1:
+            # sort by (index, position): sorted indices make the table lookups
+            # cache-friendly, and the last position of each index wins
+            comp = idx * n + np.arange(n, dtype=np.int64)
+            comp.sort()
+            pick = comp % n
+            idx = comp // n
+            last = np.empty(n, dtype=bool)
+            last[-1] = True
+            np.not_equal(idx[1:], idx[:-1], out=last[:-1])
+            if not last.all():
+                idx, pick = idx[last], pick[last]
+            value = value[pick]
+        vmax = float(value.max())
+        if self._max_raw is None or vmax > self._max_raw:
+            self._max_raw = vmax
+        stored = (value + self._eps).astype(np.float32)
+        if not np.isfinite(stored).all():
+            raise ValueError(
+                f"priorities overflow float32 once eps is added: got {float(value.max())}"
+            )
+        stored += np.float32(0.0)  # turns -0.0 into +0.0
+        bits = stored.view(np.int32).astype(np.int64)
+        keys = ((_TOP - bits) << _SLOT_BITS) | idx
+        self._set_keys(idx, keys)
+
+    def _flat_index(self, index: Any, storage: Storage | None) -> np.ndarray:
+        if isinstance(index, tuple):
+            index = torch.stack([torch.as_tensor(i) for i in index], -1)
+        if isinstance(index, np.ndarray):
+            index = torch.from_numpy(index)
+        index = torch.as_tensor(index)
+        if index.is_floating_point() or index.is_complex() or index.dtype == torch.bool:
+            raise TypeError(f"index must hold integers, got dtype {index.dtype}")
+        if index.ndim == 0:
+            index = index.reshape(1)
+        index = index.detach().to("cpu", torch.int64)
+        if index.ndim > 1:
+            if storage is None or getattr(storage, "ndim", 1) < 2:
+                raise RuntimeError(
+                    "update_priority got a multi-dimensional index: pass the storage "
+                    "(storage=...) so that it can be flattened."
+                )
+            shape = tuple(storage.shape)
+            rows = index.reshape(-1, index.shape[-1]).numpy()
+            valid = (rows >= 0).all(-1)
+            flat = np.full(rows.shape[0], -1, dtype=np.int64)
+            if valid.any():
+                flat[valid] = np.ravel_multi_index(tuple(rows[valid].T), shape)
+            return flat
+        return index.numpy()
+
+    def _priority_values(self, priority: Any, n: int) -> np.ndarray:
+        p = torch.as_tensor(priority).detach()
+        if p.is_complex() or p.dtype == torch.bool:
+            raise TypeError(f"priority must be real, got dtype {p.dtype}")
+        if p.numel() == 1 and (n != 1 or p.ndim <= 1):
+            return np.full(n, float(p.reshape(())), dtype=np.float64)
+        if p.ndim >= 1 and p.shape[0] == n:
+            if p.ndim > 1:
+                p = self.reduce(p)
+        elif p.numel() == n:
+            p = p.reshape(n)
+        else:
+            raise ValueError(
+                f"priority should be a number, a [n] or a [n, ...] tensor for n={n} "
+                f"indices, got a tensor of shape {tuple(p.shape)}"
+            )
+        return p.to("cpu", torch.float64).numpy()
+
+    @staticmethod
+    def _check_values(value: np.ndarray, idx: np.ndarray) -> None:
+        if np.isfinite(value).all() and value.min() >= 0:
+            return
+        nan, inf = np.isnan(value), np.isinf(value)
+        neg = value < 0
+        bad = nan | inf | neg
+        first = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            "priorities must be finite and non-negative (use |TD error|): got "
+            f"{int(nan.sum())} NaN, {int(inf.sum())} infinite and {int(neg.sum())} negative "
+            f"value(s), e.g. {value[first]} for index {int(idx[first])}; "
+            "no priority was changed"
+        )
+
+    def _search_sorted_array(self, keys: np.ndarray) -> np.ndarray:
+        """Insertion points of ``keys`` in the big sorted array (torch's search is the fastest here)."""
+        if not len(self._sorted):
+            return np.zeros(len(keys), dtype=np.int64)
+        return torch.searchsorted(self._sorted_t, torch.from_numpy(keys)).numpy()
+
+    def _set_keys(self, idx: np.ndarray, keys: np.ndarray) -> None:
+        """Moves the (unique, sorted) slots ``idx`` to their new ``keys``."""
+        cur = self._slot[idx]
+        in_sorted = cur >= 0
+        in_recent = cur < -1
+        self._n += int((cur == -1).sum())
+        if in_sorted.any():
+            self._mark_stale(cur[in_sorted])
+        drop = None
+        if in_recent.any():
+            drop = np.sort(np.searchsorted(self._recent, cur[in_recent] & _KEY_MASK))
+        new_keys = np.sort(keys)
+        ins = self._search_sorted_array(new_keys)
+        above = ins - np.searchsorted(self._stale, ins) if len(self._stale) else ins
+        # ``above`` is non-decreasing in the key, so sorting both arrays keeps them aligned
+        self._recent = _splice(self._recent, drop, new_keys)
+        self._above = _splice(self._above, drop, above)
+        self._slot[idx] = keys | _RECENT_FLAG
+        self._cache = None
+        if len(self._recent) > self._fold_threshold:
+            self._fold()
+
+    def _mark_stale(self, keys: np.ndarray) -> None:
+        """Marks the sorted-array entries holding ``keys`` stale."""
+        # positions of the entries the last sample returned are known
+        pos = np.empty(len(keys), dtype=np.int64)
+        found = np.zeros(len(keys), dtype=bool)
+        if len(self._last_keys):
+            j = np.minimum(np.searchsorted(self._last_keys, keys), len(self._last_keys) - 1)
+            found = self._last_keys[j] == keys
+            pos[found] = self._last_pos[j[found]]
+        if not found.all():
+            miss = ~found
+            pos[miss] = self._search_sorted_array(keys[miss])
+        pos.sort()
+        if len(self._recent):
+            # valid entries above each new stale one, before it turns stale
+            valid_above = pos - np.searchsorted(self._stale, pos) if len(self._stale) else pos
+            # a recent entry loses one "above" for each new stale entry ranked above it
+            first = np.searchsorted(self._above, valid_above, side="right")
+            counts = np.bincount(first, minlength=len(self._recent) + 1)[:-1]
+            self._above -= np.cumsum(counts, out=counts)
+        self._stale = _splice(self._stale, None, pos)
+
+    def _fold(self) -> None:
+        """Merges the recent set into the sorted array and drops its stale entries (O(N))."""
+        if len(self._stale):
+            valid = np.ones(len(self._sorted), dtype=bool)
+            valid[self._stale] = False
+            kept = self._sorted[valid]
+        else:
+            kept = self._sorted
+        m = len(self._recent)
+        out = np.empty(len(kept) + m, dtype=np.int64)
+        at = np.arange(m, dtype=np.int64) + self._above
+        rest = np.ones(len(out), dtype=bool)
+        rest[at] = False
+        out[at] = self._recent
+        out[rest] = kept
+        self._slot[self._recent & _SLOT_MASK] = self._recent
+        self._sorted = out
+        self._sorted_t = torch.from_numpy(out)
+        self._stale = np.empty(0, dtype=np.int64)
+        self._recent = np.empty(0, dtype=np.int64)
+        self._above = np.empty(0, dtype=np.int64)
+        self._last_keys = np.empty(0, dtype=np.int64)
+        self._last_pos = np.empty(0, dtype=np.int64)
+        self._cache = None
+
+    # ------------------------------------------------------------- read side
+    def _rank_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Global ranks of the recent entries and ``stale[j] - j`` (valid entries before each stale one)."""
+        if self._cache is None:
+            ranks = np.arange(1, len(self._recent) + 1, dtype=np.int64) + self._above
+            gaps = self._stale - np.arange(len(self._stale), dtype=np.int64)
+            self._cache = (ranks, gaps)
+        return self._cache
+
+    def _keys_at_ranks(self, ranks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Keys of the entries at global ``ranks`` (1-based), their sorted-array positions and origin."""
+        recent_ranks, gaps = self._rank_arrays()
+        m = len(self._recent)
+        if m:
+            before = np.searchsorted(recent_ranks, ranks)  # recent entries ranked above
+            at = np.minimum(before, m - 1)
+            is_recent = recent_ranks[at] == ranks
+        else:
+            before = np.zeros_like(ranks)
+            at = before
+            is_recent = np.zeros(ranks.shape, dtype=bool)
+        if not len(self._sorted):
+            return self._recent[at], at, np.zeros(ranks.shape, dtype=bool)
+        # 0-based rank among the valid sorted-array entries, then skip the stale ones
+        k = ranks - 1 - before
+        pos = k + np.searchsorted(gaps, k, side="right") if len(gaps) else k
+        pos = np.clip(pos, 0, len(self._sorted) - 1)
+        keys = np.where(is_recent, self._recent[at] if m else 0, self._sorted[pos])
+        return keys, pos, ~is_recent
+
+    def _uniform(self, n: int) -> np.ndarray:
+        gen = self._rng
+        if gen is None:
+            u = torch.rand(n, dtype=torch.float64)
+        else:
+            u = torch.rand(n, dtype=torch.float64, generator=gen, device=gen.device)
+        return u.cpu().numpy()
+
+    def _draw_ranks(self, u: np.ndarray, v: np.ndarray, n: int) -> np.ndarray:
+        """Ranks from the mixture: uniform on 1..n when ``u < offset``, else ``k**-alpha``."""
+        k = self._law.draw(v, n)
+        if self._offset > 0:
+            uniform = np.minimum((v * n).astype(np.int64) + 1, n)
+            k = np.where(u < self._offset, uniform, k)
+        return k
+
+    def _weights(self, ranks: np.ndarray, n: int) -> np.ndarray:
+        if self._beta == 0:
+            return np.ones(ranks.shape, dtype=np.float32)
+        prob = self._rank_probability(ranks, n)
+        pmin = self._rank_probability(np.array([n], dtype=np.int64), n)
+        return ((prob / pmin) ** -self._beta).astype(np.float32)
+
+    def _rank_probability(self, ranks: np.ndarray, n: int) -> np.ndarray:
+        """``P`` of the entries at ``ranks`` among ``n``: the formula of the class docstring."""
+        rank_w = ranks.astype(np.float64) ** -self._alpha
+        return (1.0 - self._offset) * rank_w / self._law.total(n) + self._offset / n
+
+    def _sync_with_storage(self, size: int) -> int:
+        if size > self._n and size <= self._max_capacity:
+            # entries written without going through the sampler: default priority
+            missing = np.flatnonzero(self._slot[:size] == -1)
+            if len(missing) == size - self._n:
+                logger.debug("registering %d entries with the default priority", len(missing))
+                self.update_priority(torch.from_numpy(missing), self.default_priority)
+                return size
+        raise RuntimeError(
+            f"RankPrioritizedSampler holds {self._n} priorities but the storage holds "
+            f"{size} entries; was the storage filled or emptied without its buffer?"
+        )
+
+    @torch.no_grad()
+    def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        """Draws ``batch_size`` storage indices (with replacement) and their weights.
+
+        Returns:
+            The indices and ``{"priority_weight": weights}`` (float32, max 1).
+
+        Raises:
+            RuntimeError: if the buffer is empty.
+        """
+        size = len(storage)
+        if size == 0 or self._n == 0:
+            raise RuntimeError(
+                "Cannot sample from an empty buffer: RankPrioritizedSampler holds no "
+                "priority yet (extend the buffer first)."
+            )
+        n = self._n if size == self._n else self._sync_with_storage(size)
+        batch_size = int(batch_size)
+        u = self._uniform(2 * batch_size)
+        ranks = self._draw_ranks(u[:batch_size], u[batch_size:], n)
+        # resolve the ranks in increasing order (cache-friendly searches), then
+        # put the slots back in draw order
+        order = np.argsort(ranks)
+        keys, pos, from_sorted = self._keys_at_ranks(ranks[order])
+        found = keys & _SLOT_MASK
+        # ranks ascending: the sorted-array keys and positions come out sorted
+        self._last_keys = keys[from_sorted]
+        self._last_pos = pos[from_sorted]
+        slots = np.empty_like(found)
+        slots[order] = found
+        weight = torch.from_numpy(self._weights(ranks, n))
+        index = torch.from_numpy(slots)
+        device = self._device
+        if device is None:
+            sdev = getattr(storage, "device", None)
+            device = sdev if isinstance(sdev, torch.device) else None
+        if device is not None and device.type != "cpu":
+            index, weight = index.to(device), weight.to(device)
+        if getattr(storage, "ndim", 1) > 1:
+            index = torch.unravel_index(index, tuple(storage.shape))
+        return index, {"priority_weight": weight}
+
+    # ------------------------------------------------------------ inspection
+    def _current_order(self) -> np.ndarray:
+        """Slots of all entries in rank order, recomputed from scratch (O(N log N))."""
+        keys = self._slot[self._slot != -1] & _KEY_MASK
+        keys.sort()
+        return keys & _SLOT_MASK
+
+    def priorities(self) -> torch.Tensor:
+        """Stored priorities (``value + eps`` in float32) per slot, NaN for empty slots."""
+        out = np.full(self._max_capacity, np.nan, dtype=np.float32)
+        filled = self._slot != -1
+        bits = (_TOP - ((self._slot[filled] & _KEY_MASK) >> _SLOT_BITS)).astype(np.int32)
+        out[filled] = bits.view(np.float32)
+        return torch.from_numpy(out)
+
+    def probabilities(self) -> torch.Tensor:
+        """Exact sampling probability of every slot (0 for empty slots), float64.
+
+        Computed from scratch by sorting the priorities, independently of the
+        incremental structure used by :meth:`sample`.
+        """
+        out = np.zeros(self._max_capacity, dtype=np.float64)
+        order = self._current_order()
+        n = len(order)
+        if n:
+            out[order] = self._rank_probability(np.arange(1, n + 1), n)
+        return torch.from_numpy(out)
+
+    # ----------------------------------------------------------------- state
+    def _metadata(self) -> dict[str, Any]:
+        return {
+            "_schema_version": _STATE_VERSION,
+            "max_capacity": self._max_capacity,
+            "alpha": self._alpha,
+            "offset": self._offset,
+            "beta": self._beta,
+            "eps": self._eps,
+            "reduction": str.__str__(self.reduction),
+            "max_priority": self._max_raw,
+        }
+
+    def _load(self, metadata: dict[str, Any], priority: np.ndarray) -> None:
+        cap = int(metadata["max_capacity"])
+        if cap != self._max_capacity:
+            raise RuntimeError(
+                f"cannot load the state of a sampler of max_capacity={cap} into one of "
+                f"max_capacity={self._max_capacity}"
+            )
+        priority = np.asarray(priority, dtype=np.float32).reshape(-1)
+        if priority.shape[0] != cap:
+            raise RuntimeError(f"expected {cap} priorities, got {priority.shape[0]}")
+        self._offset = _check_offset(metadata["offset"])
+        self._beta = _check_beta(metadata["beta"])
+        self._eps = _check_eps(metadata["eps"])
+        self.reduction = _as_reduction(metadata["reduction"])
+        self.alpha = metadata["alpha"]
+        self._init()
+        self._max_raw = (
+            None if metadata["max_priority"] is None else float(metadata["max_priority"])
+        )
+        slots = np.flatnonzero(~np.isnan(priority))
+        if len(slots):
+            bits = priority[slots].view(np.int32).astype(np.int64)
+            keys = ((_TOP - bits) << _SLOT_BITS) | slots
+            self._sorted = np.sort(keys)
+            self._slot[slots] = keys
+            self._n = len(slots)
+            self._sorted_t = torch.from_numpy(self._sorted)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Configuration and per-slot priorities; the ranking is rebuilt on load."""
+        state = self._metadata()
+        state["priority"] = self.priorities()
+        return state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self._load(state_dict, torch.as_tensor(state_dict["priority"]).cpu().numpy())
+
+    def dumps(self, path: str | Path) -> None:
+        """Writes the sampler under the directory ``path`` (JSON metadata + a ``.npy`` file)."""
+        path = Path(path).absolute()
+        path.mkdir(parents=True, exist_ok=True)
+        np.save(path / _PRIORITY_FILE, self.priorities().numpy())
+        with open(path / _METADATA_FILE, "w") as file:
+            json.dump(self._metadata(), file)
+
+    def loads(self, path: str | Path) -> None:
+        """Restores a sampler written by :meth:`dumps`."""
+        path = Path(path).absolute()
+        with open(path / _METADATA_FILE) as file:
+            metadata = json.load(file)
+        self._load(metadata, np.load(path / _PRIORITY_FILE))

@@ -1,0 +1,229 @@
+"""Benchmark of the replay samplers at the paper's scale (capacity 1e6, batch 1024).
+
+Measures, in one run and on one thread, the per-call cost of
+
+* ``sample(1024)`` followed by ``update_priority`` of the 1024 sampled entries
+  (one training update), and
+* ``extend(1024)`` on a full buffer (the writer's ``mark_update`` plus the
+  sampler's ``extend``: overwritten slots take the maximum priority),
+
+for :class:`agv_torchrl.data.RankPrioritizedSampler`, TorchRL's
+``PrioritizedSampler`` (C++ sum tree) and ``RandomSampler``, first at the
+sampler level (the algorithm alone), then through a ``TensorDictReplayBuffer``
+(``rb.sample()`` + ``rb.update_tensordict_priority`` and ``rb.extend``, what a
+trainer sees). The samplers are measured in interleaved rounds so that load
+from other processes affects them alike; medians and means are reported (the
+mean includes the rank sampler's periodic O(N) fold).
+
+Usage::
+
+    python benchmarks/replay_sampler.py            # prints the markdown section
+    python benchmarks/replay_sampler.py --write    # also writes benchmarks/RESULTS_replay.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import (
+    LazyTensorStorage,
+    PrioritizedSampler,
+    RandomSampler,
+    TensorDictReplayBuffer,
+)
+
+from agv_torchrl.data import RankPrioritizedSampler
+
+logger = logging.getLogger("benchmarks.replay_sampler")
+
+MACHINE = "2-core x86_64 CPU, torch 2.14.1, 1 thread"
+DATE = "2026-12-14"
+RESULTS = Path(__file__).with_name("RESULTS_replay.md")
+
+
+def _make_samplers(capacity: int) -> dict[str, Callable[[], object]]:
+    return {
+        "RankPrioritizedSampler": lambda: RankPrioritizedSampler(
+            capacity, alpha=0.6, offset=0.442, beta=0.4
+        ),
+        "PrioritizedSampler (TorchRL)": lambda: PrioritizedSampler(capacity, alpha=0.6, beta=0.4),
+        "RandomSampler (TorchRL)": RandomSampler,
+    }
+
+
+def _filled_storage(capacity: int) -> LazyTensorStorage:
+    storage = LazyTensorStorage(capacity)
+    data = TensorDict({"obs": torch.zeros(capacity, 4)}, [capacity])
+    storage.set(torch.arange(capacity), data)
+    return storage
+
+
+class _SamplerBench:
+    """Sampler-level operations on a full storage."""
+
+    def __init__(self, name: str, sampler, storage, capacity: int, batch: int, seed: int) -> None:
+        self.name, self.sampler, self.storage = name, sampler, storage
+        self.capacity, self.batch = capacity, batch
+        self.prioritized = isinstance(sampler, PrioritizedSampler)
+        self.gen = torch.Generator().manual_seed(seed)
+        sampler._rng = torch.Generator().manual_seed(seed + 1)
+        if self.prioritized:
+            sampler.update_priority(
+                torch.arange(capacity), torch.rand(capacity, generator=self.gen)
+            )
+        self.cursor = 0
+
+    def sample_update(self) -> None:
+        index, _ = self.sampler.sample(self.storage, self.batch)
+        if self.prioritized:
+            self.sampler.update_priority(index, torch.rand(self.batch, generator=self.gen))
+
+    def extend(self) -> None:
+        index = torch.arange(self.cursor, self.cursor + self.batch) % self.capacity
+        self.cursor = (self.cursor + self.batch) % self.capacity
+        self.sampler.mark_update(index, storage=self.storage)
+        self.sampler.extend(index)
+
+
+class _BufferBench:
+    """The same operations through a TensorDictReplayBuffer."""
+
+    def __init__(self, name: str, sampler, capacity: int, batch: int, seed: int) -> None:
+        self.name, self.batch = name, batch
+        self.gen = torch.Generator().manual_seed(seed)
+        self.rb = TensorDictReplayBuffer(
+            storage=_filled_storage(capacity),
+            sampler=sampler,
+            priority_key="td_error",
+            batch_size=batch,
+            generator=torch.Generator().manual_seed(seed + 1),
+        )
+        self.prioritized = isinstance(sampler, PrioritizedSampler)
+        if self.prioritized:
+            sampler.update_priority(
+                torch.arange(capacity), torch.rand(capacity, generator=self.gen)
+            )
+        self.chunk = TensorDict({"obs": torch.ones(batch, 4)}, [batch])
+
+    def sample_update(self) -> None:
+        td = self.rb.sample()
+        if self.prioritized:
+            td["td_error"] = torch.rand(self.batch, generator=self.gen)
+            self.rb.update_tensordict_priority(td)
+
+    def extend(self) -> None:
+        self.rb.extend(self.chunk.clone())
+
+
+def _measure(benches: list, op: str, rounds: int, per_round: int, warmup: int) -> dict[str, list]:
+    times: dict[str, list] = {b.name: [] for b in benches}
+    for bench in benches:
+        for _ in range(warmup):
+            getattr(bench, op)()
+    for _ in range(rounds):
+        for bench in benches:
+            fn = getattr(bench, op)
+            for _ in range(per_round):
+                start = time.perf_counter()
+                fn()
+                times[bench.name].append(time.perf_counter() - start)
+    return times
+
+
+def _rows(times: dict[str, list], ref: str) -> list[tuple[str, float, float, float, float]]:
+    ref_med = statistics.median(times[ref])
+    ref_mean = statistics.fmean(times[ref])
+    rows = []
+    for name, ts in times.items():
+        med, mean = statistics.median(ts), statistics.fmean(ts)
+        rows.append((name, med * 1e3, mean * 1e3, med / ref_med, mean / ref_mean))
+    return rows
+
+
+def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> str:
+    """Runs the benchmark and returns the markdown section."""
+    torch.set_num_threads(1)
+    storage = _filled_storage(capacity)
+    factories = _make_samplers(capacity)
+    ref = "PrioritizedSampler (TorchRL)"
+    lines = [
+        "## Replay sampler",
+        "",
+        f"Machine: {MACHINE} ({platform.machine()}, Python {platform.python_version()}). "
+        f"Date: {DATE}.",
+        "",
+        "Command: `python benchmarks/replay_sampler.py --write`"
+        + (
+            ""
+            if (capacity, batch, rounds, per_round) == (1_000_000, 1024, 8, 50)
+            else f" `--capacity {capacity} --batch {batch} --rounds {rounds} --per-round {per_round}`"
+        ),
+        "",
+        f"Full buffer of capacity {capacity:,}, batch {batch}, alpha 0.6, offset 0.442, "
+        f"beta 0.4; {rounds} interleaved rounds of {per_round} calls per sampler and "
+        "operation. Milliseconds per call; the ratios are to TorchRL's "
+        "`PrioritizedSampler`. The mean includes the rank sampler's periodic O(N) fold "
+        "of its recent set into the sorted array, which the median hides.",
+        "",
+    ]
+    levels = (
+        (
+            "Sampler level",
+            "`sampler.sample(storage, 1024)` + `sampler.update_priority(index, priority)`",
+            "`sampler.mark_update(index)` + `sampler.extend(index)` (what a buffer calls)",
+            lambda: [
+                _SamplerBench(n, f(), storage, capacity, batch, seed) for n, f in factories.items()
+            ],
+        ),
+        (
+            "Through `TensorDictReplayBuffer`",
+            "`rb.sample()` + `rb.update_tensordict_priority(td)`",
+            "`rb.extend(td)` (1024 entries of 4 floats)",
+            lambda: [_BufferBench(n, f(), capacity, batch, seed) for n, f in factories.items()],
+        ),
+    )
+    for title, sample_desc, extend_desc, make in levels:
+        benches = make()
+        for op, desc in (("sample_update", sample_desc), ("extend", extend_desc)):
+            logger.info("measuring %s / %s", title, op)
+            times = _measure(benches, op, rounds, per_round, warmup=max(5, per_round // 5))
+            lines += [
+                f"**{title}: {desc}**",
+                "",
+                "| sampler | median (ms) | mean (ms) | median / TorchRL PER | mean / TorchRL PER |",
+                "|---|---:|---:|---:|---:|",
+            ]
+            for name, med, mean, rmed, rmean in _rows(times, ref):
+                lines.append(f"| {name} | {med:.3f} | {mean:.3f} | {rmed:.2f} | {rmean:.2f} |")
+            lines.append("")
+        del benches
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--capacity", type=int, default=1_000_000)
+    parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--rounds", type=int, default=8)
+    parser.add_argument("--per-round", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--write", action="store_true", help=f"write {RESULTS.name}")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    section = run(args.capacity, args.batch, args.rounds, args.per_round, args.seed)
+    logger.info("\n%s", section)
+    if args.write:
+        RESULTS.write_text("# Benchmark results: replay\n\n" + section)
+        logger.info("wrote %s", RESULTS)
+
+
+if __name__ == "__main__":
+    main()

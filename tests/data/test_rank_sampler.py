@@ -1,0 +1,522 @@
+"""Tests of the rank-based prioritized sampler."""
+
+from __future__ import annotations
+
+import doctest
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import (
+    LazyTensorStorage,
+    ListStorage,
+    PrioritizedSampler,
+    ReplayBuffer,
+    TensorDictReplayBuffer,
+)
+from torchrl.data.replay_buffers.scheduler import LinearScheduler
+
+from agv_torchrl.data import RankPrioritizedSampler
+from agv_torchrl.data.rank_sampler import _RankLaw
+
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "replay.md"
+
+
+def expected_probabilities(priority: np.ndarray, alpha: float, offset: float) -> np.ndarray:
+    """The issue's formula, computed independently of the sampler."""
+    n = len(priority)
+    # rank 1 = largest priority, ties broken by the smaller index
+    order = np.lexsort((np.arange(n), -priority))
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(1, n + 1)
+    zipf = np.arange(1, n + 1, dtype=np.float64) ** -alpha
+    return (1 - offset) * rank.astype(np.float64) ** -alpha / zipf.sum() + offset / n
+
+
+def expected_weights(prob: np.ndarray, beta: float) -> np.ndarray:
+    w = (len(prob) * prob) ** -beta
+    return w / w.max()
+
+
+def filled_storage(n: int) -> LazyTensorStorage:
+    storage = LazyTensorStorage(n)
+    storage.set(torch.arange(n), TensorDict({"obs": torch.arange(n, dtype=torch.float32)}, [n]))
+    return storage
+
+
+def chi_square(counts: np.ndarray, prob: np.ndarray) -> float:
+    expected = counts.sum() * prob
+    return float(((counts - expected) ** 2 / expected).sum())
+
+
+def chi_square_bound(df: int) -> float:
+    # mean df, standard deviation sqrt(2 df): 6 deviations, a 1e-6-ish false alarm rate
+    return df + 6 * np.sqrt(2 * df)
+
+
+def make_sampler(n: int, seed: int = 0, **kwargs) -> RankPrioritizedSampler:
+    sampler = RankPrioritizedSampler(n, **kwargs)
+    sampler._rng = torch.Generator().manual_seed(seed)
+    return sampler
+
+
+class TestRankLaw:
+    @pytest.mark.parametrize("alpha", [0.0, 0.6, 1.0, 1.7])
+    def test_cdf_matches_direct_sums_beyond_the_table(self, alpha):
+        kmax = 200_000
+        law = _RankLaw(alpha, kmax)
+        direct = np.cumsum(np.arange(1, kmax + 1, dtype=np.float64) ** -alpha)
+        k = np.array([1, 2, 1000, law.k0, law.k0 + 1, 123_457, kmax], dtype=np.int64)
+        np.testing.assert_allclose(law.cdf(k), direct[k - 1], rtol=1e-12)
+        assert law.cdf(np.array([0]))[0] == 0.0
+
+    @pytest.mark.parametrize("alpha", [0.0, 0.6, 1.0, 1.7])
+    @pytest.mark.parametrize("n", [7, 65_536, 150_000])
+    def test_draw_is_the_exact_inverse_cdf(self, alpha, n):
+        law = _RankLaw(alpha, 150_000)
+        v = np.random.default_rng(0).random(4000)
+        v[:3] = [0.0, 0.5, 1 - 1e-16]
+        k = law.draw(v, n)
+        t = v * law.total(n)
+        assert k.min() >= 1 and k.max() <= n
+        assert (law.cdf(k) >= t).all()
+        # C(k-1) < t, except for t = 0 exactly, which belongs to rank 1
+        assert ((law.cdf(k - 1) < t) | ((k == 1) & (t == 0))).all()
+
+
+class TestRankPrioritizedSampler:
+    # ------------------------------------------------------------ distribution
+    @pytest.mark.parametrize(
+        "alpha,offset", [(0.6, 0.442), (1.0, 0.0), (0.0, 0.3), (2.0, 0.1), (0.6, 1.0), (0.3, 0.9)]
+    )
+    def test_empirical_distribution_matches_formula(self, alpha, offset):
+        n, draws = 40, 200_000
+        rng = np.random.default_rng(1)
+        priority = rng.random(n)
+        sampler = make_sampler(n, alpha=alpha, offset=offset)
+        sampler.update_priority(torch.arange(n), torch.from_numpy(priority))
+        index, _ = sampler.sample(filled_storage(n), draws)
+        counts = np.bincount(index.numpy(), minlength=n)
+        prob = expected_probabilities(priority.astype(np.float32) + 1e-8, alpha, offset)
+        assert chi_square(counts, prob) < chi_square_bound(n - 1)
+        assert 0.5 * np.abs(counts / draws - prob).sum() < 0.01
+
+    def test_distribution_detects_a_wrong_formula(self):
+        # guards the statistical test above: the rank formula is far from the
+        # proportional one the same draws would follow under TorchRL's PER
+        n, draws = 40, 200_000
+        priority = np.random.default_rng(1).random(n)
+        sampler = make_sampler(n)
+        sampler.update_priority(torch.arange(n), torch.from_numpy(priority))
+        counts = np.bincount(sampler.sample(filled_storage(n), draws)[0].numpy(), minlength=n)
+        proportional = priority**0.6 / (priority**0.6).sum()
+        assert chi_square(counts, proportional) > 10 * chi_square_bound(n - 1)
+
+    @pytest.mark.parametrize("alpha,offset", [(0.6, 0.442), (1.5, 0.05)])
+    def test_distribution_after_many_updates_and_folds(self, alpha, offset):
+        n = 300
+        rng = np.random.default_rng(2)
+        sampler = make_sampler(n, alpha=alpha, offset=offset, fold_threshold=50)
+        storage = filled_storage(n)
+        sampler.update_priority(torch.arange(n), torch.from_numpy(rng.random(n)))
+        for _ in range(40):
+            index, _ = sampler.sample(storage, 64)
+            sampler.update_priority(index, torch.from_numpy(rng.random(64)))
+        priority = sampler.priorities().numpy().astype(np.float64)
+        prob = expected_probabilities(priority, alpha, offset)
+        np.testing.assert_allclose(sampler.probabilities().numpy(), prob, rtol=1e-9)
+        draws = 300_000
+        counts = np.bincount(sampler.sample(storage, draws)[0].numpy(), minlength=n)
+        assert chi_square(counts, prob) < chi_square_bound(n - 1)
+
+    @pytest.mark.parametrize("alpha,offset", [(0.0, 0.442), (0.6, 1.0)])
+    def test_uniform_special_cases(self, alpha, offset):
+        n = 25
+        sampler = make_sampler(n, alpha=alpha, offset=offset)
+        sampler.update_priority(torch.arange(n), torch.rand(n))
+        np.testing.assert_allclose(sampler.probabilities().numpy(), 1 / n)
+        _, info = sampler.sample(filled_storage(n), 100)
+        torch.testing.assert_close(info["priority_weight"], torch.ones(100))
+
+    @pytest.mark.parametrize("seed", range(4))
+    def test_ranks_exact_after_every_update(self, seed):
+        # the entry at every global rank equals a from-scratch sort, through
+        # updates of sorted and recent entries, new entries, ties and folds
+        rng = np.random.default_rng(seed)
+        cap = int(rng.integers(50, 400))
+        sampler = make_sampler(cap, seed=seed, fold_threshold=int(rng.integers(1, 60)))
+        storage = filled_storage(cap)
+        for step in range(60):
+            k = int(rng.integers(1, 50))
+            if step % 3 == 2 and sampler.size:
+                index = sampler.sample(storage, k)[0] if sampler.size == cap else None
+            else:
+                index = None
+            if index is None:
+                index = torch.from_numpy(rng.integers(0, cap, k))
+            values = rng.integers(0, 4, len(index)) if step % 4 == 0 else rng.random(len(index))
+            sampler.update_priority(index, torch.from_numpy(values.astype(np.float64)))
+            keys = sampler._slot[sampler._slot != -1] & (2**63 - 1)
+            expect = np.sort(keys)
+            got, _, _ = sampler._keys_at_ranks(np.arange(1, sampler.size + 1))
+            np.testing.assert_array_equal(got, expect)
+
+    def test_rank_one_follows_each_update(self):
+        # alpha = 50, offset = 0: rank 1 gets all the mass (2**-50 for rank 2)
+        n = 200
+        rng = np.random.default_rng(3)
+        sampler = make_sampler(n, alpha=50.0, offset=0.0, fold_threshold=16)
+        storage = filled_storage(n)
+        priority = rng.random(n)
+        sampler.update_priority(torch.arange(n), torch.from_numpy(priority))
+        for _ in range(30):
+            index = torch.from_numpy(rng.choice(n, 10, replace=False))
+            values = rng.random(10) * 1.2
+            sampler.update_priority(index, torch.from_numpy(values))
+            priority[index.numpy()] = values
+            sampled, _ = sampler.sample(storage, 50)
+            assert (sampled == int(np.argmax(priority))).all()
+
+    def test_update_changes_order(self):
+        n = 10
+        sampler = make_sampler(n, alpha=0.6, offset=0.442)
+        sampler.update_priority(torch.arange(n), torch.linspace(1.0, 0.1, n))
+        before = sampler.probabilities()
+        assert int(before.argmax()) == 0
+        sampler.update_priority(torch.tensor([7]), torch.tensor([5.0]))
+        after = sampler.probabilities()
+        assert int(after.argmax()) == 7
+        assert after[7] == pytest.approx(float(before[0]))
+        # slot 0 is now second, the others below 7 move down one rank
+        assert after[0] == pytest.approx(float(before[1]))
+        assert after[6] == pytest.approx(float(before[7]))
+
+    def test_ties_broken_by_smaller_index_and_last_duplicate_wins(self):
+        n = 6
+        sampler = make_sampler(n)
+        sampler.update_priority(torch.tensor([4, 2, 5, 2]), torch.tensor([1.0, 1.0, 3.0, 0.5]))
+        prob = sampler.probabilities().numpy()
+        # 5 (3.0) > 4 (1.0) > 2 (0.5, its last value)
+        assert prob[5] > prob[4] > prob[2] > 0
+        assert prob[[0, 1, 3]].sum() == 0
+        sampler.update_priority(torch.tensor([3, 1]), 1.0)
+        prob = sampler.probabilities().numpy()
+        assert prob[1] > prob[3] > prob[4] > prob[2]
+
+    # ----------------------------------------------------------------- weights
+    @pytest.mark.parametrize("beta", [0.0, 0.4, 1.0])
+    def test_weights_follow_formula(self, beta):
+        n = 30
+        priority = np.random.default_rng(4).random(n)
+        sampler = make_sampler(n, beta=beta)
+        sampler.update_priority(torch.arange(n), torch.from_numpy(priority))
+        index, info = sampler.sample(filled_storage(n), 500)
+        prob = expected_probabilities(priority.astype(np.float32) + 1e-8, 0.6, 0.442)
+        expect = expected_weights(prob, beta)[index.numpy()]
+        np.testing.assert_allclose(info["priority_weight"].numpy(), expect, rtol=1e-5)
+        assert info["priority_weight"].dtype == torch.float32
+        assert float(info["priority_weight"].max()) <= 1.0
+
+    def test_beta_annealing(self):
+        n = 20
+        sampler = make_sampler(n, beta=0.4)
+        sampler.update_priority(torch.arange(n), torch.rand(n))
+        storage = filled_storage(n)
+        rb = ReplayBuffer(storage=storage, sampler=sampler)
+        scheduler = LinearScheduler(rb, param_name="beta", final_value=1.0, num_steps=4)
+        for _ in range(4):
+            scheduler.step()
+        assert sampler.beta == pytest.approx(1.0)
+        sampler.beta = 0.0
+        _, info = sampler.sample(storage, 50)
+        torch.testing.assert_close(info["priority_weight"], torch.ones(50))
+
+    # ----------------------------------------------------------- torchrl wiring
+    def test_is_a_torchrl_prioritized_sampler(self):
+        assert isinstance(RankPrioritizedSampler(4), PrioritizedSampler)
+
+    def test_new_entries_get_max_priority_and_wrap_around(self):
+        n = 8
+        sampler = RankPrioritizedSampler(n)
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(n), sampler=sampler, batch_size=4)
+        data = TensorDict({"obs": torch.zeros(n, 1), "td_error": torch.arange(1.0, 9.0)}, [n])
+        rb.extend(data)
+        np.testing.assert_allclose(sampler.priorities().numpy(), np.arange(1.0, 9.0), rtol=1e-6)
+        assert sampler.default_priority == pytest.approx(8.0)
+        # three more entries without priority: slots 0-2 are overwritten and
+        # take the maximum priority seen so far (ties: smaller slot first)
+        rb.extend(TensorDict({"obs": torch.ones(3, 1)}, [3]))
+        prio = sampler.priorities().numpy()
+        np.testing.assert_allclose(prio[:3], 8.0, rtol=1e-6)
+        prob = sampler.probabilities().numpy()
+        assert prob[0] > prob[1] > prob[2] > prob[7] > prob[6]
+        # with a priority in the data, the overwritten slots take that one
+        rb.extend(TensorDict({"obs": torch.ones(2, 1), "td_error": torch.tensor([0.5, 9.0])}, [2]))
+        np.testing.assert_allclose(sampler.priorities().numpy()[3:5], [0.5, 9.0], rtol=1e-6)
+        assert sampler.size == n
+
+    def test_add_gives_the_current_maximum(self):
+        sampler = RankPrioritizedSampler(5)
+        rb = ReplayBuffer(storage=ListStorage(5), sampler=sampler)
+        rb.add(torch.zeros(2))
+        rb.update_priority(torch.tensor([0]), torch.tensor([3.0]))
+        rb.add(torch.zeros(2))
+        np.testing.assert_allclose(sampler.priorities().numpy()[:2], [3.0, 3.0], rtol=1e-6)
+        assert rb.sample(4).shape == (4, 2)
+
+    @pytest.mark.parametrize(
+        "reduction,reduce",
+        [
+            ("max", lambda x: x.max(1).values),
+            ("min", lambda x: x.min(1).values),
+            ("mean", lambda x: x.mean(1)),
+            ("median", lambda x: x.median(1).values),
+        ],
+    )
+    def test_nested_per_agent_priority_through_update_tensordict_priority(self, reduction, reduce):
+        n, batch, n_agents = 16, 6, 3
+        sampler = RankPrioritizedSampler(n, reduction=reduction)
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(n),
+            sampler=sampler,
+            priority_key=("agents", "td_error"),
+            batch_size=batch,
+            generator=torch.Generator().manual_seed(0),
+        )
+        rb.extend(TensorDict({"obs": torch.zeros(n, 2)}, [n]))
+        td = rb.sample()
+        td_error = torch.rand(batch, n_agents, generator=torch.Generator().manual_seed(1))
+        td["agents"] = TensorDict({"td_error": td_error}, [batch, n_agents])
+        rb.update_tensordict_priority(td)
+        index, expected = td["index"].numpy(), reduce(td_error).numpy()
+        last = {int(i): float(v) for i, v in zip(index, expected, strict=True)}
+        got = sampler.priorities().numpy()
+        for i, v in last.items():
+            assert got[i] == pytest.approx(v, rel=1e-6)
+        # the other entries kept the initial (max) priority
+        others = np.setdiff1d(np.arange(n), index)
+        np.testing.assert_allclose(got[others], 1.0, rtol=1e-6)
+
+    def test_agent0_reduction(self):
+        n, n_agents = 10, 4
+        sampler = RankPrioritizedSampler(n, reduction="agent0")
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(n),
+            sampler=sampler,
+            priority_key=("agents", "td_error"),
+            batch_size=5,
+        )
+        td_error = torch.rand(n, n_agents)
+        data = TensorDict(
+            {"obs": torch.zeros(n, 2), "agents": TensorDict({"td_error": td_error}, [n, n_agents])},
+            [n],
+        )
+        rb.extend(data)  # the buffer hands the unreduced [n, n_agents] values over
+        np.testing.assert_allclose(sampler.priorities().numpy(), td_error[:, 0].numpy(), rtol=1e-6)
+        td = rb.sample()
+        new = torch.rand(5, n_agents) + 2
+        rb.update_priority(td["index"], new)
+        last = dict(zip(td["index"].tolist(), new[:, 0].tolist(), strict=True))
+        for i, v in last.items():
+            assert float(sampler.priorities()[i]) == pytest.approx(v, rel=1e-6)
+        # TorchRL's own reduction does not know agent0: the error says what to do
+        td["agents", "td_error"] = new
+        with pytest.raises(NotImplementedError, match=r"rb\.update_priority"):
+            rb.update_tensordict_priority(td)
+        assert sampler.reduction == "agent0"
+
+    def test_priority_weight_reaches_the_sample(self):
+        n = 12
+        sampler = RankPrioritizedSampler(n, beta=1.0)
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(n),
+            sampler=sampler,
+            batch_size=64,
+            generator=torch.Generator().manual_seed(0),
+        )
+        rb.extend(TensorDict({"obs": torch.zeros(n, 1), "td_error": torch.rand(n)}, [n]))
+        td = rb.sample()
+        prob = sampler.probabilities().numpy()
+        expect = expected_weights(prob, 1.0)[td["index"].numpy()]
+        np.testing.assert_allclose(td["priority_weight"].numpy(), expect, rtol=1e-5)
+
+    def test_prefilled_storage_gets_default_priorities(self):
+        storage = filled_storage(7)
+        sampler = RankPrioritizedSampler(7)
+        TensorDictReplayBuffer(storage=storage, sampler=sampler)
+        assert sampler.size == 7
+        np.testing.assert_allclose(sampler.probabilities().sum(), 1.0)
+
+    def test_multidimensional_storage(self):
+        sampler = RankPrioritizedSampler(12)
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(12, ndim=2), sampler=sampler, batch_size=32
+        )
+        rb.extend(TensorDict({"obs": torch.randn(3, 4)}, [3, 4]))
+        td = rb.sample()
+        assert td["index"].shape == (32, 2)
+        td["td_error"] = torch.rand(32)
+        rb.update_tensordict_priority(td)
+        assert sampler.size == 12
+
+    # -------------------------------------------------------------- randomness
+    def test_uses_the_buffer_generator_not_the_global_rng(self):
+        def run(seed):
+            sampler = RankPrioritizedSampler(50)
+            rb = TensorDictReplayBuffer(
+                storage=LazyTensorStorage(50),
+                sampler=sampler,
+                batch_size=20,
+                generator=torch.Generator().manual_seed(seed),
+            )
+            rb.extend(TensorDict({"obs": torch.zeros(50, 1), "td_error": torch.rand(50)}, [50]))
+            torch.manual_seed(123)
+            state = torch.random.get_rng_state()
+            idx = rb.sample()["index"]
+            assert torch.equal(torch.random.get_rng_state(), state)
+            return idx
+
+        torch.manual_seed(0)
+        first = run(5)
+        torch.manual_seed(0)
+        assert torch.equal(first, run(5))
+        torch.manual_seed(0)
+        assert not torch.equal(first, run(6))
+
+    # ------------------------------------------------------------------ state
+    def _trained(self, n: int = 64) -> tuple[RankPrioritizedSampler, LazyTensorStorage]:
+        sampler = make_sampler(n, fold_threshold=20, alpha=0.7, offset=0.3, beta=0.5)
+        storage = filled_storage(n)
+        sampler.update_priority(torch.arange(n), torch.rand(n))
+        for _ in range(10):
+            index, _ = sampler.sample(storage, 16)
+            sampler.update_priority(index, torch.rand(16))
+        sampler._fold()
+        sampler.update_priority(torch.tensor([3, 5, 60]), torch.rand(3))
+        assert len(sampler._recent) == 3  # the round trip must cover an unfolded state
+        return sampler, storage
+
+    @staticmethod
+    def _same_distribution(a: RankPrioritizedSampler, b: RankPrioritizedSampler, storage) -> None:
+        torch.testing.assert_close(a.probabilities(), b.probabilities())
+        torch.testing.assert_close(a.priorities(), b.priorities(), equal_nan=True)
+        assert (a.alpha, a.offset, a.beta, a.default_priority) == (
+            b.alpha,
+            b.offset,
+            b.beta,
+            b.default_priority,
+        )
+        a._rng = torch.Generator().manual_seed(9)
+        b._rng = torch.Generator().manual_seed(9)
+        ia, wa = a.sample(storage, 200)
+        ib, wb = b.sample(storage, 200)
+        assert torch.equal(ia, ib)
+        torch.testing.assert_close(wa["priority_weight"], wb["priority_weight"])
+
+    def test_state_dict_round_trip(self):
+        sampler, storage = self._trained()
+        buffer = io.BytesIO()
+        torch.save(sampler.state_dict(), buffer)  # as in a checkpoint
+        buffer.seek(0)
+        restored = RankPrioritizedSampler(64)
+        restored.load_state_dict(torch.load(buffer))
+        self._same_distribution(sampler, restored, storage)
+
+    def test_dumps_loads_round_trip(self, tmp_path):
+        sampler, storage = self._trained()
+        sampler.dumps(tmp_path / "sampler")
+        restored = RankPrioritizedSampler(64)
+        restored.loads(tmp_path / "sampler")
+        self._same_distribution(sampler, restored, storage)
+
+    def test_buffer_checkpoint_round_trip(self, tmp_path):
+        def buffer():
+            return TensorDictReplayBuffer(
+                storage=LazyTensorStorage(32),
+                sampler=RankPrioritizedSampler(32, reduction="mean"),
+                batch_size=8,
+            )
+
+        rb = buffer()
+        rb.extend(TensorDict({"obs": torch.randn(32, 2), "td_error": torch.rand(32)}, [32]))
+        rb.dumps(tmp_path / "rb")
+        rb_loaded = buffer()
+        rb_loaded.loads(tmp_path / "rb")
+        torch.testing.assert_close(rb.sampler.probabilities(), rb_loaded.sampler.probabilities())
+        rb_state = buffer()
+        rb_state.load_state_dict(rb.state_dict())
+        torch.testing.assert_close(rb.sampler.probabilities(), rb_state.sampler.probabilities())
+
+    def test_load_into_other_capacity_fails(self):
+        sampler, _ = self._trained()
+        with pytest.raises(RuntimeError, match="max_capacity"):
+            RankPrioritizedSampler(65).load_state_dict(sampler.state_dict())
+
+    def test_empty_resets(self):
+        sampler, storage = self._trained()
+        sampler._empty()
+        assert sampler.size == 0
+        with pytest.raises(RuntimeError, match="empty buffer"):
+            sampler.sample(LazyTensorStorage(64), 4)
+
+    # -------------------------------------------------------------- bad input
+    @pytest.mark.parametrize(
+        "kwargs,match",
+        [
+            ({"alpha": -0.1}, r"alpha.*>= 0.*-0\.1"),
+            ({"offset": -0.01}, r"offset.*\[0, 1\].*-0\.01"),
+            ({"offset": 1.5}, r"offset.*\[0, 1\].*1\.5"),
+            ({"beta": -1.0}, r"beta.*>= 0.*-1\.0"),
+            ({"eps": -1e-3}, r"eps.*>= 0"),
+            ({"reduction": "sum"}, r"reduction.*'sum'"),
+            ({"fold_threshold": 0}, r"fold_threshold"),
+        ],
+    )
+    def test_bad_arguments(self, kwargs, match):
+        with pytest.raises(ValueError, match=match):
+            RankPrioritizedSampler(10, **kwargs)
+
+    @pytest.mark.parametrize("attr,value", [("alpha", -1.0), ("offset", 2.0), ("beta", -0.5)])
+    def test_bad_setters(self, attr, value):
+        sampler = RankPrioritizedSampler(10)
+        with pytest.raises(ValueError, match=attr):
+            setattr(sampler, attr, value)
+
+    @pytest.mark.parametrize(
+        "value,match",
+        [(float("nan"), "1 NaN"), (float("inf"), "1 infinite"), (-0.5, "1 negative")],
+    )
+    def test_bad_priorities_leave_the_state_unchanged(self, value, match):
+        sampler = make_sampler(5)
+        sampler.update_priority(torch.arange(5), torch.tensor([0.1, 0.2, 0.3, 0.4, 0.5]))
+        before = sampler.probabilities()
+        with pytest.raises(ValueError, match=match):
+            sampler.update_priority(torch.tensor([1, 3]), torch.tensor([0.7, value]))
+        torch.testing.assert_close(sampler.probabilities(), before)
+        assert sampler.default_priority == pytest.approx(0.5)
+
+    def test_bad_index_and_shapes(self):
+        sampler = RankPrioritizedSampler(5)
+        with pytest.raises(IndexError, match="out of range"):
+            sampler.update_priority(torch.tensor([5]), torch.tensor([1.0]))
+        with pytest.raises(ValueError, match="shape"):
+            sampler.update_priority(torch.tensor([0, 1, 2]), torch.rand(2))
+        sampler.update_priority(torch.tensor([-1, 2]), torch.tensor([4.0, 1.0]))  # -1: skipped
+        assert sampler.size == 1
+
+    def test_sampling_an_empty_buffer(self):
+        sampler = RankPrioritizedSampler(5)
+        with pytest.raises(RuntimeError, match="empty buffer"):
+            sampler.sample(LazyTensorStorage(5), 3)
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(5), sampler=sampler)
+        with pytest.raises(RuntimeError):
+            rb.sample(2)
+
+    # ------------------------------------------------------------------- docs
+    def test_docs_example_runs(self):
+        failures, tried = doctest.testfile(str(DOCS), module_relative=False, verbose=False)
+        assert tried > 0
+        assert failures == 0
