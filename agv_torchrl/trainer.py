@@ -220,16 +220,19 @@ class Trainer:
                     f"(episode {self.counters['episode']}); the last good checkpoint in "
                     f"{self.checkpoint_dir} is kept"
                 )
+        # the actor loss reads detached critic parameters and the value loss only target
+        # actors, so one backward pass gives each optimiser exactly its own gradient
         self.optim_critic.zero_grad()
-        losses["loss_value"].backward()
-        torch.nn.utils.clip_grad_norm_(self.optim_critic.param_groups[0]["params"], algo.max_grad_norm)
-        self.optim_critic.step()
         self.optim_actor.zero_grad()
-        losses["loss_actor"].backward()
-        torch.nn.utils.clip_grad_norm_(self.optim_actor.param_groups[0]["params"], algo.max_grad_norm)
-        self.optim_actor.step()
+        (losses["loss_value"] + losses["loss_actor"]).backward()
+        for optim in (self.optim_critic, self.optim_actor):
+            torch.nn.utils.clip_grad_norm_(optim.param_groups[0]["params"], algo.max_grad_norm)
+            optim.step()
         self.target_updater.step()
-        if self.cfg.buffer.sampler != "uniform":
+        # per-AGV |delta| [batch, n_agents], reduced over AGVs by buffer.reduction
+        if self.cfg.buffer.sampler == "rank":  # it reduces itself (agent0 included)
+            self.buffer.update_priority(batch.get("index"), batch.get(("agents", "td_error")))
+        elif self.cfg.buffer.sampler == "proportional":
             self.buffer.update_tensordict_priority(batch)
         self.counters["updates"] += 1
         return {"loss_actor": losses["loss_actor"].item(), "loss_value": losses["loss_value"].item()}
@@ -259,6 +262,8 @@ class Trainer:
                 self.counters["pending"] -= self.cfg.train.update_every
                 losses.append(self._update())
         if losses:
+            # the collector runs its own copy of the policy: hand it the new weights
+            self.collector.update_policy_weights_()
             row["loss_actor"] = sum(x["loss_actor"] for x in losses) / len(losses)
             row["loss_value"] = sum(x["loss_value"] for x in losses) / len(losses)
         row["updates"] = self.counters["updates"]

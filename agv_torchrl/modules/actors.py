@@ -86,7 +86,11 @@ def make_actor(
             out_keys=[action_key],
             spec=spec,
             distribution_class=TanhDelta,
-            distribution_kwargs={"low": spec.space.low, "high": spec.space.high},
+            # the bounds of one AGV's action (the spec repeats them over worlds and AGVs)
+            distribution_kwargs={
+                "low": spec.space.low.reshape(-1, n_out)[0],
+                "high": spec.space.high.reshape(-1, n_out)[0],
+            },
             default_interaction_type=ExplorationType.DETERMINISTIC,
             return_log_prob=False,
         )

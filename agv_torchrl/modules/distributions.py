@@ -46,6 +46,16 @@ class GumbelOneHotCategorical(OneHotCategorical):
         self.temperature = temperature
         self.gradient = gradient
 
+    @property
+    def mode(self) -> torch.Tensor:
+        """The arg-max one-hot, in the logits' float dtype (the env's action dtype)."""
+        index = self.logits.argmax(-1)
+        return torch.nn.functional.one_hot(index, self.logits.shape[-1]).to(self.logits.dtype)
+
+    @property
+    def deterministic_sample(self) -> torch.Tensor:
+        return self.mode
+
     def rsample(self, sample_shape: torch.Size | None = None) -> torch.Tensor:
         shape = torch.Size([]) if sample_shape is None else torch.Size(sample_shape)
         logits = self.logits.expand(*shape, *self.logits.shape)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, dispatch
+from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import DDPGLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 
@@ -88,6 +89,10 @@ class MADDPGLoss(DDPGLoss):
             priority=("agents", "td_error"),
         )
         self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+        # LossModule runs its losses in DETERMINISTIC mode, where a one-hot actor gives an
+        # arg-max without gradient; RANDOM draws the differentiable relaxed sample (and is
+        # the same as DETERMINISTIC for TanhDelta actors)
+        self.deterministic_sampling_mode = ExplorationType.RANDOM
         self.n_agents = n_agents
         self.actor_update = actor_update
         self.centralised = centralised

@@ -85,3 +85,23 @@ class TestMADDPGLoss:
         base = {"n_agents": 2, "gamma": 0.95, **kwargs}
         with pytest.raises(ValueError, match=match):
             MADDPGLoss(loss.actor_network, loss.value_network, **base)
+
+
+class TestActorGradient:
+    @pytest.mark.parametrize("centralised", [True, False])
+    def test_actor_loss_differentiates_through_the_critic(self, centralised):
+        # LossModule runs losses in DETERMINISTIC mode; a one-hot arg-max would carry no
+        # gradient, so the loss must sample the relaxed action instead
+        torch.manual_seed(0)
+        env = AGVEnv(num_envs=8, n_agents=2, seed=0)
+        actor, _ = make_actor(env.full_action_spec, n_agents=2, observation_dim=env.obs_dim,
+                              continuous=False)
+        critic = make_critic(n_agents=2, observation_dim=env.obs_dim, action_dim=10,
+                             centralised=centralised)
+        loss = MADDPGLoss(actor, critic, n_agents=2, gamma=0.95, logit_penalty=0.0,
+                          centralised=centralised)
+        data = add_agent_done(env.rollout(4, actor).reshape(-1))
+        value = loss.loss_actor(data)[0]
+        assert value.requires_grad
+        grads = torch.autograd.grad(value, list(loss.actor_network_params.values(True, True)))
+        assert all(g.abs().sum() > 0 for g in grads)

@@ -1,0 +1,31 @@
+import os
+
+import pytest
+import torch
+
+os.environ.setdefault("RL_WARNINGS", "False")
+torch.set_num_threads(1)
+
+
+@pytest.fixture
+def tiny_config():
+    """A run of a few seconds: 4 worlds, 8 episodes, small batches and buffer."""
+    from agv_torchrl.config import (
+        BufferConfig, CheckpointConfig, Config, EvalConfig, LoggerConfig, TrainConfig,
+    )
+
+    def make(**sections):
+        cfg = Config(
+            train=TrainConfig(episodes=8, num_envs=4, batch_size=32, update_every=10,
+                              learning_starts=64, progress=False),
+            eval=EvalConfig(interval=4, episodes=4),
+            buffer=BufferConfig(capacity=1000),
+            checkpoint=CheckpointConfig(interval=4),
+            logger=LoggerConfig(backend="none"),
+        )
+        for name, values in sections.items():
+            for key, value in values.items():
+                setattr(getattr(cfg, name), key, value)
+        return cfg
+
+    return make

@@ -1,0 +1,119 @@
+import csv
+import math
+
+import pytest
+import torch
+
+from agv_torchrl.checkpoint import load_checkpoint
+from agv_torchrl.evaluate import evaluate_checkpoint
+from agv_torchrl.trainer import NonFiniteLossError, Trainer
+
+ALGOS = {
+    "ddpg": {"centralised": False},
+    "ddpg_per": {"centralised": False},
+    "maddpg": {"centralised": True},
+    "maddpg_per": {"centralised": True},
+}
+BUFFERS = {"ddpg": "uniform", "ddpg_per": "rank", "maddpg": "uniform", "maddpg_per": "rank"}
+
+
+def _params(trainer):
+    return {k: v.detach().clone() for k, v in trainer.loss.state_dict().items()}
+
+
+class TestTrainer:
+    @pytest.mark.parametrize("algo", list(ALGOS))
+    @pytest.mark.parametrize("n_agents", [1, 2])
+    def test_every_algorithm_trains(self, tiny_config, tmp_path, algo, n_agents):
+        reduction = "agent0" if algo == "ddpg_per" else "max"
+        cfg = tiny_config(algo={"name": algo, **ALGOS[algo]}, env={"n_agents": n_agents},
+                          buffer={"sampler": BUFFERS[algo], "reduction": reduction})
+        trainer = Trainer(cfg, tmp_path)
+        before = _params(trainer)
+        summary = trainer.train()
+        assert summary["episode"] == 8 and summary["updates"] > 0
+        after = _params(trainer)
+        actor_keys = [k for k in before if k.startswith("actor_network_params")]
+        assert any(not torch.equal(before[k], after[k]) for k in actor_keys)
+        rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+        assert [int(r["episode"]) for r in rows] == [4, 8]
+        for col in ("frames", "reward", "coverage", "collision_rate", "loss_actor", "loss_value",
+                    "fps", "eval_coverage"):
+            assert col in rows[0]
+        assert rows[-1]["eval_coverage"] != ""
+        assert (tmp_path / "curves.png").stat().st_size > 0
+        assert (tmp_path / "checkpoints" / "last.pt").is_file()
+        assert (tmp_path / "checkpoints" / "episode_4.pt").is_file()
+
+    def test_proportional_buffer_and_continuous_actions(self, tiny_config, tmp_path):
+        cfg = tiny_config(buffer={"sampler": "proportional"}, env={"continuous_actions": True})
+        assert Trainer(cfg, tmp_path).train()["updates"] > 0
+
+    def test_checkpoint_reload_gives_identical_parameters(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(), tmp_path)
+        trainer.train()
+        trained = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+        saved = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)["loss"]
+        policy_params = dict(trained.policy.named_parameters())
+        assert policy_params
+        saved_actor = [v for k, v in saved.items() if k.startswith("actor_network_params")]
+        assert len(saved_actor) == len(policy_params)
+        for value in policy_params.values():
+            assert any(torch.equal(s, value.detach()) for s in saved_actor)
+        env = trained.make_env(num_envs=3, seed=1)
+        out = trained.policy(env.reset())
+        assert out["agents", "action"].shape == (3, 2, 10)
+        torch.testing.assert_close(trained.policy(env.reset())["agents", "action"].sum(-1),
+                                   torch.ones(3, 2))
+
+    def test_resume_equals_an_uninterrupted_run(self, tiny_config, tmp_path):
+        full = Trainer(tiny_config(train={"episodes": 16}), tmp_path / "full")
+        full.train()
+        half = Trainer(tiny_config(train={"episodes": 8}), tmp_path / "half")
+        half.train()
+        cfg = tiny_config(train={"episodes": 16})
+        cfg.resume = str(tmp_path / "half" / "checkpoints" / "last.pt")
+        resumed = Trainer(cfg, tmp_path / "half")
+        assert resumed.counters["episode"] == 8
+        resumed.train()
+        a, b = _params(full), _params(resumed)
+        assert a.keys() == b.keys()
+        for key in a:
+            assert torch.equal(a[key], b[key]), key
+        assert resumed.counters["updates"] == full.counters["updates"]
+
+    def test_non_finite_loss_stops_and_keeps_the_checkpoint(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(train={"episodes": 16}), tmp_path)
+        original = trainer.loss.forward
+
+        def poisoned(td):
+            out = original(td)
+            if trainer.counters["episode"] > 8:
+                out["loss_value"] = out["loss_value"] * math.nan
+            return out
+
+        trainer.loss.forward = poisoned
+        with pytest.raises(NonFiniteLossError, match="loss_value is nan at update"):
+            trainer.train()
+        state = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
+        assert state["counters"]["episode"] == 8
+
+    def test_missing_checkpoint_is_a_clear_error(self, tiny_config, tmp_path):
+        cfg = tiny_config()
+        cfg.resume = str(tmp_path / "nope.pt")
+        with pytest.raises(FileNotFoundError, match="nope.pt"):
+            Trainer(cfg, tmp_path)
+        with pytest.raises(FileNotFoundError, match="does not exist"):
+            load_checkpoint(tmp_path / "missing")
+
+
+class TestEvaluate:
+    def test_eval_writes_json_and_gif(self, tiny_config, tmp_path):
+        Trainer(tiny_config(), tmp_path).train()
+        summary = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=2)
+        assert summary["episodes"] == 30
+        for name in ("coverage", "collision_rate", "reward"):
+            assert math.isfinite(summary[name]) and summary[f"{name}_ci95"] >= 0
+        assert (tmp_path / "eval.json").is_file() and (tmp_path / "eval.gif").is_file()
+        again = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=0)
+        assert again["coverage"] == summary["coverage"]  # deterministic on fixed seeds
