@@ -160,12 +160,13 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
         f"Machine: {MACHINE} ({platform.machine()}, Python {platform.python_version()}). "
         f"Date: {DATE}.",
         "",
-        "Command: `python benchmarks/replay_sampler.py --write`"
+        "Command: `python benchmarks/replay_sampler.py --write"
         + (
             ""
             if (capacity, batch, rounds, per_round) == (1_000_000, 1024, 8, 50)
-            else f" `--capacity {capacity} --batch {batch} --rounds {rounds} --per-round {per_round}`"
-        ),
+            else f" --capacity {capacity} --batch {batch} --rounds {rounds} --per-round {per_round}"
+        )
+        + "`",
         "",
         f"Full buffer of capacity {capacity:,}, batch {batch}, alpha 0.6, offset 0.442, "
         f"beta 0.4; {rounds} interleaved rounds of {per_round} calls per sampler and "

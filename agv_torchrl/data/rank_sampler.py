@@ -46,6 +46,8 @@ _TOP = 0x7FFFFFFF
 # all of its 63 low bits set, so a flagged key is never -1)
 _RECENT_FLAG = np.int64(-(2**63))
 _KEY_MASK = np.int64(2**63 - 1)
+# positions and counts (capacity < 2**31)
+_POS = np.int32
 _STATE_VERSION = 1
 _METADATA_FILE = "rank_sampler_metadata.json"
 _PRIORITY_FILE = "rank_sampler_priority.npy"
@@ -106,6 +108,11 @@ def _check_eps(eps: float) -> float:
     return eps
 
 
+def _count_below(a: np.ndarray, v: np.ndarray, side: str = "left") -> np.ndarray:
+    """``np.searchsorted`` returning the positions' dtype (int32 arrays stay int32)."""
+    return np.searchsorted(a, v, side=side).astype(_POS, copy=False)
+
+
 def _splice(a: np.ndarray, drop: np.ndarray | None, b: np.ndarray) -> np.ndarray:
     """Sorted ``a`` without the sorted positions ``drop``, merged with sorted ``b``.
 
@@ -152,6 +159,7 @@ class _RankLaw:
         ranks = np.arange(1, self.k0 + 1, dtype=np.float64)
         self.table = np.cumsum(ranks**-alpha)
         self.const = float(self.table[-1]) - float(self._expansion(np.float64(self.k0)))
+        self._total_n, self._total = -1, 0.0
 
     def _primitive(self, x: np.ndarray) -> np.ndarray:
         """``(x ** (1 - alpha) - 1) / (1 - alpha)`` (``log x`` at ``alpha = 1``), stable near 1."""
@@ -186,22 +194,34 @@ class _RankLaw:
         return out
 
     def total(self, n: int) -> float:
-        return float(self.cdf(np.array([n], dtype=np.int64))[0])
+        """``C(n) = H_n``, the normaliser of the rank weights."""
+        if n != self._total_n:
+            self._total = float(self.cdf(np.array([n], dtype=np.int64))[0])
+            self._total_n = n
+        return self._total
 
     def draw(self, v: np.ndarray, n: int) -> np.ndarray:
-        """Inverse CDF: the rank ``k`` with ``C(k-1) < v * C(n) <= C(k)`` for uniforms ``v``."""
+        """Inverse CDF: the ranks ``k`` with ``C(k-1) < v * C(n) <= C(k)`` for sorted uniforms ``v``.
+
+        Sorted ``v`` give sorted ranks (and cache-friendly searches).
+        """
         t = v * self.total(n)
         if n <= self.k0:
             return np.searchsorted(self.table[:n], t, side="left").astype(np.int64) + 1
-        # C(k) ~ const + F(k + 1/2): invert that, then check each guess exactly
-        guess = self._inverse_primitive(t - self.const) - 0.5
-        k = np.clip(np.ceil(guess), 1, n).astype(np.int64)
-        in_table = t <= self.table[-1]
-        if in_table.any():
-            k[in_table] = np.searchsorted(self.table, t[in_table], side="left") + 1
-        bad = (self.cdf(k) < t) | (self.cdf(k - 1) >= t)
-        if bad.any():
-            k[bad] = self._bisect(t[bad], n)
+        # t sorted: the first ``split`` ranks are in the table, found exactly by a search
+        split = int(np.searchsorted(t, self.table[-1], side="right"))
+        k = np.empty(len(t), dtype=np.int64)
+        k[:split] = np.searchsorted(self.table, t[:split], side="left") + 1
+        if split < len(t):
+            # beyond the table, C(k) ~ const + F(k + 1/2): invert, then check each guess
+            tl = t[split:]
+            guess = self._inverse_primitive(tl - self.const) - 0.5
+            kl = np.clip(np.ceil(guess), self.k0 + 1, n).astype(np.int64)
+            both = self.cdf(np.concatenate((kl, kl - 1)))
+            bad = (both[: len(kl)] < tl) | (both[len(kl) :] >= tl)
+            if bad.any():
+                kl[bad] = self._bisect(tl[bad], n)
+            k[split:] = kl
         return k
 
     def _bisect(self, t: np.ndarray, n: int) -> np.ndarray:
@@ -268,7 +288,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
     Keyword Args:
         fold_threshold: the size of the recent set beyond which it is merged
             into the sorted array (O(N) work). Defaults to
-            ``max(1024, 32 * sqrt(max_capacity))``, which balances the O(N)
+            ``max(1024, 16 * sqrt(max_capacity))``, which balances the O(N)
             merge against the O(recent) work of each update.
         device: device of the returned indices and weights. Defaults to the
             storage's device.
@@ -334,7 +354,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         self._max_priority_within_buffer = False
         self._device = torch.device(device) if device is not None else None
         if fold_threshold is None:
-            fold_threshold = max(1024, int(32 * math.sqrt(max_capacity)))
+            fold_threshold = max(1024, int(16 * math.sqrt(max_capacity)))
         fold_threshold = int(fold_threshold)
         if fold_threshold < 1:
             raise ValueError(f"fold_threshold must be >= 1, got fold_threshold={fold_threshold}")
@@ -354,16 +374,17 @@ class RankPrioritizedSampler(PrioritizedSampler):
         # of its stale entries
         self._sorted = np.empty(0, dtype=np.int64)
         self._sorted_t = torch.from_numpy(self._sorted)
-        self._stale = np.empty(0, dtype=np.int64)
+        self._buffers: tuple[np.ndarray, ...] | None = None  # allocated by the first fold
+        self._stale = np.empty(0, dtype=_POS)
         # recent entries: sorted keys, and for each the number of valid
         # entries of the sorted array that rank above it
         self._recent = np.empty(0, dtype=np.int64)
-        self._above = np.empty(0, dtype=np.int64)
+        self._above = np.empty(0, dtype=_POS)
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
         # sorted-array keys and positions returned by the last sample: the
         # following update_priority finds the entries to mark stale there
         self._last_keys = np.empty(0, dtype=np.int64)
-        self._last_pos = np.empty(0, dtype=np.int64)
+        self._last_pos = np.empty(0, dtype=_POS)
         self._marked: Any = None
 
     def _empty(self) -> None:
@@ -428,6 +449,17 @@ class RankPrioritizedSampler(PrioritizedSampler):
     def default_priority(self) -> float:
         """Priority given to new entries: the largest priority seen so far (1.0 at first)."""
         return 1.0 if self._max_raw is None else self._max_raw
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        # the torch view and the fold buffers are rebuilt on demand
+        state["_sorted_t"] = None
+        state["_buffers"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._sorted_t = torch.from_numpy(self._sorted)
 
     def _maybe_init_from_storage(self, storage: Storage | None) -> None:
         # the parent rebuilds its trees here; priorities stay on the CPU
@@ -610,8 +642,8 @@ class RankPrioritizedSampler(PrioritizedSampler):
     def _search_sorted_array(self, keys: np.ndarray) -> np.ndarray:
         """Insertion points of ``keys`` in the big sorted array (torch's search is the fastest here)."""
         if not len(self._sorted):
-            return np.zeros(len(keys), dtype=np.int64)
-        return torch.searchsorted(self._sorted_t, torch.from_numpy(keys)).numpy()
+            return np.zeros(len(keys), dtype=_POS)
+        return torch.searchsorted(self._sorted_t, torch.from_numpy(keys), out_int32=True).numpy()
 
     def _set_keys(self, idx: np.ndarray, keys: np.ndarray) -> None:
         """Moves the (unique, sorted) slots ``idx`` to their new ``keys``."""
@@ -626,7 +658,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
             drop = np.sort(np.searchsorted(self._recent, cur[in_recent] & _KEY_MASK))
         new_keys = np.sort(keys)
         ins = self._search_sorted_array(new_keys)
-        above = ins - np.searchsorted(self._stale, ins) if len(self._stale) else ins
+        above = ins - _count_below(self._stale, ins) if len(self._stale) else ins
         # ``above`` is non-decreasing in the key, so sorting both arrays keeps them aligned
         self._recent = _splice(self._recent, drop, new_keys)
         self._above = _splice(self._above, drop, above)
@@ -637,20 +669,21 @@ class RankPrioritizedSampler(PrioritizedSampler):
 
     def _mark_stale(self, keys: np.ndarray) -> None:
         """Marks the sorted-array entries holding ``keys`` stale."""
-        # positions of the entries the last sample returned are known
-        pos = np.empty(len(keys), dtype=np.int64)
+        # sorted keys give sorted positions (and faster searches)
+        keys = np.sort(keys)
+        pos = np.empty(len(keys), dtype=_POS)
         found = np.zeros(len(keys), dtype=bool)
         if len(self._last_keys):
+            # positions of the entries returned by the last sample are known
             j = np.minimum(np.searchsorted(self._last_keys, keys), len(self._last_keys) - 1)
             found = self._last_keys[j] == keys
             pos[found] = self._last_pos[j[found]]
         if not found.all():
             miss = ~found
             pos[miss] = self._search_sorted_array(keys[miss])
-        pos.sort()
         if len(self._recent):
             # valid entries above each new stale one, before it turns stale
-            valid_above = pos - np.searchsorted(self._stale, pos) if len(self._stale) else pos
+            valid_above = pos - _count_below(self._stale, pos) if len(self._stale) else pos
             # a recent entry loses one "above" for each new stale entry ranked above it
             first = np.searchsorted(self._above, valid_above, side="right")
             counts = np.bincount(first, minlength=len(self._recent) + 1)[:-1]
@@ -658,45 +691,61 @@ class RankPrioritizedSampler(PrioritizedSampler):
         self._stale = _splice(self._stale, None, pos)
 
     def _fold(self) -> None:
-        """Merges the recent set into the sorted array and drops its stale entries (O(N))."""
+        """Merges the recent set into the sorted array and drops its stale entries (O(N)).
+
+        The output goes to preallocated buffers (two of them, used in turn):
+        writing 8 MB into fresh memory would cost as much again in page faults.
+        """
+        cap = self._max_capacity
+        if self._buffers is None:
+            self._buffers = (
+                np.empty(cap, dtype=np.int64),
+                np.empty(cap, dtype=np.int64),
+                np.empty(cap, dtype=bool),
+            )
+        first, second, mask = self._buffers
+        nsorted, m = len(self._sorted), len(self._recent)
         if len(self._stale):
-            valid = np.ones(len(self._sorted), dtype=bool)
+            valid = mask[:nsorted]
+            valid[:] = True
             valid[self._stale] = False
             kept = self._sorted[valid]
         else:
             kept = self._sorted
-        m = len(self._recent)
-        out = np.empty(len(kept) + m, dtype=np.int64)
-        at = np.arange(m, dtype=np.int64) + self._above
-        rest = np.ones(len(out), dtype=bool)
+        n_out = len(kept) + m
+        out = (second if np.may_share_memory(self._sorted, first) else first)[:n_out]
+        at = np.arange(m, dtype=_POS) + self._above
+        rest = mask[:n_out]
+        rest[:] = True
         rest[at] = False
         out[at] = self._recent
         out[rest] = kept
         self._slot[self._recent & _SLOT_MASK] = self._recent
         self._sorted = out
         self._sorted_t = torch.from_numpy(out)
-        self._stale = np.empty(0, dtype=np.int64)
+        self._stale = np.empty(0, dtype=_POS)
         self._recent = np.empty(0, dtype=np.int64)
-        self._above = np.empty(0, dtype=np.int64)
+        self._above = np.empty(0, dtype=_POS)
         self._last_keys = np.empty(0, dtype=np.int64)
-        self._last_pos = np.empty(0, dtype=np.int64)
+        self._last_pos = np.empty(0, dtype=_POS)
         self._cache = None
 
     # ------------------------------------------------------------- read side
     def _rank_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Global ranks of the recent entries and ``stale[j] - j`` (valid entries before each stale one)."""
         if self._cache is None:
-            ranks = np.arange(1, len(self._recent) + 1, dtype=np.int64) + self._above
-            gaps = self._stale - np.arange(len(self._stale), dtype=np.int64)
+            ranks = np.arange(1, len(self._recent) + 1, dtype=_POS) + self._above
+            gaps = self._stale - np.arange(len(self._stale), dtype=_POS)
             self._cache = (ranks, gaps)
         return self._cache
 
     def _keys_at_ranks(self, ranks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Keys of the entries at global ``ranks`` (1-based), their sorted-array positions and origin."""
         recent_ranks, gaps = self._rank_arrays()
+        ranks = ranks.astype(_POS)
         m = len(self._recent)
         if m:
-            before = np.searchsorted(recent_ranks, ranks)  # recent entries ranked above
+            before = _count_below(recent_ranks, ranks)  # recent entries ranked above
             at = np.minimum(before, m - 1)
             is_recent = recent_ranks[at] == ranks
         else:
@@ -707,7 +756,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
             return self._recent[at], at, np.zeros(ranks.shape, dtype=bool)
         # 0-based rank among the valid sorted-array entries, then skip the stale ones
         k = ranks - 1 - before
-        pos = k + np.searchsorted(gaps, k, side="right") if len(gaps) else k
+        pos = k + _count_below(gaps, k, side="right") if len(gaps) else k
         pos = np.clip(pos, 0, len(self._sorted) - 1)
         keys = np.where(is_recent, self._recent[at] if m else 0, self._sorted[pos])
         return keys, pos, ~is_recent
@@ -720,18 +769,33 @@ class RankPrioritizedSampler(PrioritizedSampler):
             u = torch.rand(n, dtype=torch.float64, generator=gen, device=gen.device)
         return u.cpu().numpy()
 
+    def _permutation(self, n: int) -> np.ndarray:
+        gen = self._rng
+        if gen is None:
+            return torch.randperm(n).numpy()
+        return torch.randperm(n, generator=gen, device=gen.device).cpu().numpy()
+
     def _draw_ranks(self, u: np.ndarray, v: np.ndarray, n: int) -> np.ndarray:
-        """Ranks from the mixture: uniform on 1..n when ``u < offset``, else ``k**-alpha``."""
-        k = self._law.draw(v, n)
-        if self._offset > 0:
-            uniform = np.minimum((v * n).astype(np.int64) + 1, n)
-            k = np.where(u < self._offset, uniform, k)
+        """Sorted ranks of ``len(u)`` draws from the mixture.
+
+        Draw ``i`` comes from the uniform component when ``u[i] < offset``
+        (rank ``floor(v[i] * n) + 1``), else from the rank weights ``k**-alpha``
+        (inverse CDF at ``v[i]``). Sorting ``v`` first makes both components
+        come out sorted; the caller shuffles the batch afterwards.
+        """
+        v = np.sort(v)
+        uniform = u < self._offset
+        k = self._law.draw(v[~uniform], n)
+        if uniform.any():
+            flat = np.minimum((v[uniform] * n).astype(np.int64) + 1, n)
+            k = np.sort(np.concatenate((flat, k)), kind="stable")
         return k
 
     def _weights(self, ranks: np.ndarray, n: int) -> np.ndarray:
         if self._beta == 0:
             return np.ones(ranks.shape, dtype=np.float32)
         prob = self._rank_probability(ranks, n)
+        # the largest weight belongs to the last rank
         pmin = self._rank_probability(np.array([n], dtype=np.int64), n)
         return ((prob / pmin) ** -self._beta).astype(np.float32)
 
@@ -772,19 +836,16 @@ class RankPrioritizedSampler(PrioritizedSampler):
         n = self._n if size == self._n else self._sync_with_storage(size)
         batch_size = int(batch_size)
         u = self._uniform(2 * batch_size)
+        # the ranks are drawn and resolved in increasing order (cache-friendly
+        # searches), then the batch is put in a uniformly random order
         ranks = self._draw_ranks(u[:batch_size], u[batch_size:], n)
-        # resolve the ranks in increasing order (cache-friendly searches), then
-        # put the slots back in draw order
-        order = np.argsort(ranks)
-        keys, pos, from_sorted = self._keys_at_ranks(ranks[order])
-        found = keys & _SLOT_MASK
+        keys, pos, from_sorted = self._keys_at_ranks(ranks)
         # ranks ascending: the sorted-array keys and positions come out sorted
         self._last_keys = keys[from_sorted]
         self._last_pos = pos[from_sorted]
-        slots = np.empty_like(found)
-        slots[order] = found
-        weight = torch.from_numpy(self._weights(ranks, n))
-        index = torch.from_numpy(slots)
+        shuffle = self._permutation(batch_size)
+        index = torch.from_numpy((keys & _SLOT_MASK)[shuffle])
+        weight = torch.from_numpy(self._weights(ranks, n)[shuffle])
         device = self._device
         if device is None:
             sdev = getattr(storage, "device", None)

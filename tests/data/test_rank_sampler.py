@@ -79,6 +79,7 @@ class TestRankLaw:
         law = _RankLaw(alpha, 150_000)
         v = np.random.default_rng(0).random(4000)
         v[:3] = [0.0, 0.5, 1 - 1e-16]
+        v.sort()
         k = law.draw(v, n)
         t = v * law.total(n)
         assert k.min() >= 1 and k.max() <= n
@@ -288,7 +289,8 @@ class TestRankPrioritizedSampler:
         )
         rb.extend(TensorDict({"obs": torch.zeros(n, 2)}, [n]))
         td = rb.sample()
-        td_error = torch.rand(batch, n_agents, generator=torch.Generator().manual_seed(1))
+        # away from 0, so that eps = 1e-8 stays within the relative tolerance below
+        td_error = torch.rand(batch, n_agents, generator=torch.Generator().manual_seed(1)) + 0.1
         td["agents"] = TensorDict({"td_error": td_error}, [batch, n_agents])
         rb.update_tensordict_priority(td)
         index, expected = td["index"].numpy(), reduce(td_error).numpy()
@@ -309,7 +311,7 @@ class TestRankPrioritizedSampler:
             priority_key=("agents", "td_error"),
             batch_size=5,
         )
-        td_error = torch.rand(n, n_agents)
+        td_error = torch.rand(n, n_agents) + 0.1  # away from 0: eps is within rtol
         data = TensorDict(
             {"obs": torch.zeros(n, 2), "agents": TensorDict({"td_error": td_error}, [n, n_agents])},
             [n],
