@@ -1,9 +1,11 @@
 """A scripted controller in the spirit of the artificial potential field.
 
 It is a small dynamic-window controller with tangent detours: a target hidden
-behind an obstacle or AGV is replaced by the tangent point that passes it, then for every AGV it rolls each row of the
-action table forward for ``horizon`` steps (a constant arc, in the AGV's own
-frame), scores the arc and takes the first step of the best one:
+behind obstacles or AGVs is replaced by the tangent point that passes them (a
+cluster of overlapping bodies is passed as a whole, on the side of the smaller
+turn), then for every AGV it rolls each row of the action table forward for
+``horizon`` steps (a constant arc, in the AGV's own frame), scores the arc and
+takes the first step of the best one:
 
 .. code-block:: text
 
@@ -20,6 +22,8 @@ It reads only the ego-frame observation, like a learned decentralised policy.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from tensordict import TensorDictBase
@@ -59,9 +63,9 @@ class PotentialFieldPolicy(TensorDictModuleBase):
         *,
         horizon: int = 6,
         influence_radius: float = 0.15,
-        repulsion_weight: float = 0.5,
+        repulsion_weight: float = 0.1,
         collision_weight: float = 10.0,
-        safety_margin: float = 0.015,
+        safety_margin: float = 0.01,
         observation_key: NestedKey = ("agents", "observation"),
         action_key: NestedKey = ("agents", "action"),
     ) -> None:
@@ -99,42 +103,59 @@ class PotentialFieldPolicy(TensorDictModuleBase):
         pos = torch.zeros(self.table.shape[0], 2, device=self.table.device)
         heading = torch.zeros(self.table.shape[0], device=self.table.device)
         for _ in range(horizon):  # the same Euler step as the env
-            pos = pos + (speed * self.dt).unsqueeze(-1) * torch.stack((heading.cos(), heading.sin()), -1)
+            pos = pos + (speed * self.dt).unsqueeze(-1) * torch.stack(
+                (heading.cos(), heading.sin()), -1
+            )
             heading = heading + omega * self.dt
             points.append(pos)
             headings.append(heading)
         return torch.stack(points, 1), torch.stack(headings, 1)
 
     def _detour(self, target: torch.Tensor, bodies: torch.Tensor) -> torch.Tensor:
-        """Replaces a target hidden behind a body by the tangent point that passes it.
+        """Replaces a target hidden behind bodies by the tangent point that passes them.
 
-        Twice: the nearest body that blocks the straight line to the (current)
-        goal sends the goal to its tangent at ``collision_distance + 2 margin``.
+        Each body nearer than the target blocks the bearings within
+        ``asin(keep_out / distance)`` of its own (``keep_out = collision_distance
+        + 2 safety_margin``). Starting from the target's bearing, the blocked
+        intervals are swept to the left and to the right, chaining overlapping
+        ones, so that a cluster of bodies is passed as a whole; the side with the
+        smaller turn wins, and the goal becomes the tangent point of the body
+        that bounds the sweep on that side.
         """
         keep_out = self.collision_distance + 2 * self.safety_margin
-        goal_bearing = torch.atan2(target[..., 1], target[..., 0])
+        goal_bearing = torch.atan2(target[..., 1], target[..., 0])  # [..., n]
         goal_distance = target.norm(dim=-1)
         body_distance = bodies.norm(dim=-1)  # [..., n, K]
         body_bearing = torch.atan2(bodies[..., 1], bodies[..., 0])
         half = torch.asin((keep_out / body_distance.clamp_min(1e-6)).clamp(max=1.0))
         tangent = (body_distance**2 - keep_out**2).clamp_min(0).sqrt().clamp_min(2 * keep_out)
-        for _ in range(2):
-            diff = torch.atan2(
-                (goal_bearing[..., None] - body_bearing).sin(),
-                (goal_bearing[..., None] - body_bearing).cos(),
+        offset = body_bearing - goal_bearing.unsqueeze(-1)
+        offset = torch.atan2(offset.sin(), offset.cos())  # bearing relative to the goal
+        ahead = body_distance < goal_distance.unsqueeze(-1)
+        low = (offset - half).masked_fill(~ahead, math.inf)
+        high = (offset + half).masked_fill(~ahead, -math.inf)
+        zero = torch.zeros_like(goal_bearing)
+        left, right = zero, zero  # the sweeps, relative to the goal bearing
+        left_distance, right_distance = goal_distance, goal_distance
+        for _ in range(bodies.shape[-2]):  # each pass can only chain one more body
+            inside = (low <= left.unsqueeze(-1)) & (left.unsqueeze(-1) <= high)
+            bound, body = high.masked_fill(~inside, -math.inf).max(-1)
+            moved = bound > left
+            left = torch.where(moved, bound, left)
+            left_distance = torch.where(
+                moved, tangent.gather(-1, body.unsqueeze(-1)).squeeze(-1), left_distance
             )
-            blocking = (diff.abs() < half) & (body_distance < goal_distance[..., None])
-            nearest = body_distance.masked_fill(~blocking, float("inf")).argmin(-1, keepdim=True)
-            side = torch.where(diff.gather(-1, nearest) >= 0, 1.0, -1.0)
-            bearing = body_bearing.gather(-1, nearest) + side * half.gather(-1, nearest)
-            blocked = blocking.any(-1)
-            goal_bearing = torch.where(blocked, bearing.squeeze(-1), goal_bearing)
-            goal_distance = torch.where(
-                blocked, tangent.gather(-1, nearest).squeeze(-1), goal_distance
+            inside = (low <= right.unsqueeze(-1)) & (right.unsqueeze(-1) <= high)
+            bound, body = low.masked_fill(~inside, math.inf).min(-1)
+            moved = bound < right
+            right = torch.where(moved, bound, right)
+            right_distance = torch.where(
+                moved, tangent.gather(-1, body.unsqueeze(-1)).squeeze(-1), right_distance
             )
-        return goal_distance.unsqueeze(-1) * torch.stack(
-            (goal_bearing.cos(), goal_bearing.sin()), -1
-        )
+        go_left = left.abs() <= right.abs()
+        bearing = goal_bearing + torch.where(go_left, left, right)
+        distance = torch.where(go_left, left_distance, right_distance)
+        return distance.unsqueeze(-1) * torch.stack((bearing.cos(), bearing.sin()), -1)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(self.in_keys[0])

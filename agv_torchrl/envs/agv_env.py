@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -14,7 +16,6 @@ from agv_torchrl.envs.dynamics import (
     KINEMATICS,
     bicycle_step,
     paper_action_table,
-    to_ego_frame,
     unicycle_step,
 )
 from agv_torchrl.envs.rewards import RewardWeights, agv_reward
@@ -32,6 +33,40 @@ INFO_KEYS = (
     "episode_reward",
     "episode_steps",
 )
+
+
+@dataclass(slots=True)
+class _World:
+    """The simulation state of every world, batch-first.
+
+    Its tensors are never written in place: each step and each reset binds new
+    ones, so the env hands them out in its tensordicts without copies (and a
+    plain container keeps ``nn.Module.__setattr__`` out of the step).
+    """
+
+    CLEARED: ClassVar[tuple[str, ...]] = (
+        "speed",
+        "steering",
+        "reached",
+        "collided",
+        "ep_steps",
+        "ep_collisions",
+        "ep_reward",
+    )
+
+    pos: torch.Tensor  # [B, n, 2]
+    heading: torch.Tensor  # [B, n]
+    speed: torch.Tensor  # [B, n]
+    steering: torch.Tensor  # [B, n], bicycle only
+    target: torch.Tensor  # [B, n, 2]
+    reached: torch.Tensor  # [B, n] bool: parked at its target
+    collided: torch.Tensor  # [B, n] bool, at the last step
+    obstacles: torch.Tensor  # [B, M, 2], static then moving
+    obstacle_vel: torch.Tensor  # [B, M, 2]
+    ep_steps: torch.Tensor  # [B, n] int64: the world's step count, per AGV
+    ep_collisions: torch.Tensor  # [B, n] int64
+    ep_reward: torch.Tensor  # [B, n]
+    distance: torch.Tensor  # [B, n]: to the target, at the last observation
 
 
 class AGVEnv(EnvBase):
@@ -58,8 +93,9 @@ class AGVEnv(EnvBase):
     all relative quantities in the AGV's own frame (Eq. 2-6): own position,
     heading (cos, sin) and speed (and steering angle for the bicycle), the
     target (ego x, ego y, distance), the obstacles sorted by distance (ego x,
-    ego y, distance each), the other AGVs (ego x, ego y, distance each), and
-    whether the AGV is parked. ``docs/envs/agv.md`` has the table.
+    ego y, distance each), the other AGVs in turn after it (``i + 1, i + 2, ...``
+    mod ``n``; ego x, ego y, distance each), and whether the AGV is parked.
+    ``docs/envs/agv.md`` has the table.
 
     **Rewards.** Eq. 7-12 as continuous functions: see
     :mod:`agv_torchrl.envs.rewards`. ``("agents", "reward")`` is ``[*B, n, 1]``.
@@ -73,6 +109,8 @@ class AGVEnv(EnvBase):
     Ground truth is written at every step under ``("agents", "info", key)`` for
     ``key`` in :data:`INFO_KEYS`, and obstacle positions under
     ``("obstacles", "position")`` ``[*B, n_obstacles + n_moving_obstacles, 2]``.
+    These tensors are the env's own state, handed out without a copy (the env
+    never writes them in place): clone them before modifying them in place.
 
     Args:
         num_envs: number of worlds in the batch.
@@ -101,6 +139,10 @@ class AGVEnv(EnvBase):
         arrival_reward, distance_weight, pre_arrival_radius, progress_weight,
             collision_penalty, proximity_weight, pre_collision_radius: reward
             terms (see :class:`~agv_torchrl.envs.rewards.RewardWeights`).
+        terminate_on_completion: end the episode (``terminated``) once every AGV
+            has reached its target; with ``False`` every episode lasts
+            ``max_steps`` steps (parked AGVs wait), which keeps batched worlds in
+            lockstep (the trainer uses this).
         validate_actions: check every action's shape, dtype, range and
             finiteness (costs a device sync per step).
         device: torch device of the simulation.
@@ -110,7 +152,7 @@ class AGVEnv(EnvBase):
         >>> from torchrl.envs.utils import check_env_specs
         >>> env = AGVEnv(num_envs=8, n_agents=2, seed=0)
         >>> check_env_specs(env)
-        >>> td = env.rollout(25)
+        >>> td = env.rollout(25, break_when_any_done=False)
         >>> td["next", "agents", "reward"].shape
         torch.Size([8, 25, 2, 1])
         >>> env.action_table.shape
@@ -154,6 +196,7 @@ class AGVEnv(EnvBase):
         collision_penalty: float = 10.0,
         proximity_weight: float = 1.0,
         pre_collision_radius: float = 0.15,
+        terminate_on_completion: bool = True,
         validate_actions: bool = True,
         device: torch.device | str | None = None,
         seed: int | None = None,
@@ -200,8 +243,10 @@ class AGVEnv(EnvBase):
                 f"pre_collision_radius={pre_collision_radius!r}: expected > the collision "
                 f"distances ({collision_distance!r}, {agent_collision_distance!r})"
             )
-        table = paper_action_table() if action_table is None else torch.as_tensor(
-            action_table, dtype=torch.float32
+        table = (
+            paper_action_table()
+            if action_table is None
+            else torch.as_tensor(action_table, dtype=torch.float32)
         )
         if table.ndim != 2 or table.shape[-1] != 2 or table.shape[0] < 1:
             raise ValueError(
@@ -261,6 +306,7 @@ class AGVEnv(EnvBase):
         self.wheelbase = float(wheelbase)
         self.max_steering = float(max_steering)
         self.validate_actions = validate_actions
+        self.terminate_on_completion = terminate_on_completion
         self._spawn = dict(
             arena_size=self.arena_size,
             min_target_distance=float(min_target_distance),
@@ -275,10 +321,10 @@ class AGVEnv(EnvBase):
         self._obstacle_spawn = dict(
             arena_size=self.arena_size,
             clearance=float(obstacle_clearance),
-            num_candidates=8,
+            num_candidates=16,
         )
         self.obstacles_on_path = obstacles_on_path
-        # index of the other AGVs seen by each AGV, in index order: [n, n-1]
+        # the other AGVs seen by AGV i, in turn after it (i + 1, i + 2, ... mod n): [n, n-1]
         idx = torch.arange(n_agents, device=device)
         self._others = (idx.unsqueeze(0) + idx[1:].unsqueeze(1)).T % n_agents
         self._make_specs()
@@ -332,12 +378,12 @@ class AGVEnv(EnvBase):
             action = Categorical(self.action_table.shape[0], shape=(B, n), device=dev)
         else:
             action = OneHot(
-                self.action_table.shape[0], shape=(B, n, self.action_table.shape[0]),
-                device=dev, dtype=torch.float32,
+                self.action_table.shape[0],
+                shape=(B, n, self.action_table.shape[0]),
+                device=dev,
+                dtype=torch.float32,
             )
-        self.action_spec = Composite(
-            agents=Composite(action=action, shape=(B, n)), shape=(B,)
-        )
+        self.action_spec = Composite(agents=Composite(action=action, shape=(B, n)), shape=(B,))
         info = Composite(
             position=Unbounded((B, n, 2), device=dev),
             heading=Unbounded((B, n), device=dev),
@@ -373,15 +419,42 @@ class AGVEnv(EnvBase):
     def _init_state(self) -> None:
         B, n = self.num_envs, self.n_agents
         M = self.n_obstacles + self.n_moving_obstacles
-        z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=self.device)  # noqa: E731
-        self._pos, self._heading, self._speed = z(B, n, 2), z(B, n), z(B, n)
-        self._steering, self._target = z(B, n), z(B, n, 2)
-        self._reached = z(B, n, dtype=torch.bool)
-        self._collided = z(B, n, dtype=torch.bool)
-        self._obstacles, self._obstacle_vel = z(B, M, 2), z(B, M, 2)
-        self._step_count = z(B, dtype=torch.int64)
-        self._ep_collisions = z(B, n, dtype=torch.int64)
-        self._ep_reward = z(B, n)
+        dev = self.device
+        z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=dev)  # noqa: E731
+        self._world = _World(
+            pos=z(B, n, 2),
+            heading=z(B, n),
+            speed=z(B, n),
+            steering=z(B, n),
+            target=z(B, n, 2),
+            reached=z(B, n, dtype=torch.bool),
+            collided=z(B, n, dtype=torch.bool),
+            obstacles=z(B, M, 2),
+            obstacle_vel=z(B, M, 2),
+            ep_steps=z(B, n, dtype=torch.int64),
+            ep_collisions=z(B, n, dtype=torch.int64),
+            ep_reward=z(B, n),
+            distance=z(B, n),
+        )
+        # constants of the step, made once
+        # collision distance of each body an AGV sees: the M obstacles, then the n - 1 AGVs
+        self._body_radius = torch.tensor(
+            [self.collision_distance] * M + [self.agent_collision_distance] * (n - 1),
+            device=dev,
+        )
+        self._no_body = torch.full((B, n), math.inf, device=dev)
+        self._no_collision = z(B, n, dtype=torch.bool)
+        self._ones = torch.ones(B, n, device=dev)
+        self._action_low = torch.tensor([0.0, -self._max_angular_speed], device=dev)
+        self._action_high = torch.tensor([self._max_speed, self._max_angular_speed], device=dev)
+        # the action table with a column of ones: one product decodes and sums a one-hot
+        self._table_and_ones = torch.cat(
+            (self.action_table, torch.ones(self.action_table.shape[0], 1, device=dev)), -1
+        )
+        # gather index of the observed bodies: target, obstacles (sorted), other AGVs
+        self._target_index = torch.zeros(B, n, 1, dtype=torch.int64, device=dev)
+        self._agent_index = torch.arange(1 + M, M + n, device=dev).expand(B, n, n - 1)
+        self._sizes = (torch.Size([B]), torch.Size([B, n]), torch.Size([B, M]))
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
@@ -389,231 +462,291 @@ class AGVEnv(EnvBase):
         self.rng = torch.Generator(device=self.device).manual_seed(int(seed))
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
-        mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(self.num_envs)
-        if mask is None or bool(mask.all()):
-            self._respawn(slice(None), self.num_envs)
-        elif bool(mask.any()):
-            idx = mask.nonzero().squeeze(-1)
-            self._respawn(idx, idx.numel())
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None:
+            self._respawn(None, self.num_envs)
+        else:
+            mask = mask.reshape(self.num_envs)
+            if bool(mask.all()):
+                self._respawn(None, self.num_envs)
+            elif bool(mask.any()):
+                worlds = mask.nonzero().squeeze(-1)
+                self._respawn(worlds, worlds.numel())
+        rel, dist = self._relative()
         return self._observe(
+            rel,
+            dist,
             reward=None,
             terminated=torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device),
         )
 
-    def _respawn(self, worlds, count: int) -> None:
-        gen, dev = self.rng, self.device
+    def _respawn(self, worlds: torch.Tensor | None, count: int) -> None:
+        """Re-draws the worlds ``worlds`` (a ``[count]`` index; ``None``: all of them)."""
+        gen, dev, w = self.rng, self.device, self._world
         start, heading, target = sample_agents(
             count, self.n_agents, generator=gen, device=dev, **self._spawn
         )
         static = sample_obstacles(
-            start, target, self.n_obstacles, on_path=self.obstacles_on_path,
-            generator=gen, device=dev, **self._obstacle_spawn,
+            start,
+            target,
+            self.n_obstacles,
+            on_path=self.obstacles_on_path,
+            generator=gen,
+            device=dev,
+            **self._obstacle_spawn,
         )
         moving = sample_obstacles(
-            start, target, self.n_moving_obstacles, on_path=False,
-            generator=gen, device=dev, **self._obstacle_spawn,
+            start,
+            target,
+            self.n_moving_obstacles,
+            on_path=False,
+            generator=gen,
+            device=dev,
+            **self._obstacle_spawn,
         )
         angle = torch.rand(count, self.n_moving_obstacles, generator=gen, device=dev) * 2 * math.pi
         velocity = self.obstacle_speed * torch.stack((angle.cos(), angle.sin()), -1)
-        self._pos[worlds] = start
-        self._heading[worlds] = heading
-        self._speed[worlds] = 0.0
-        self._steering[worlds] = 0.0
-        self._target[worlds] = target
-        self._reached[worlds] = False
-        self._collided[worlds] = False
-        self._obstacles[worlds] = torch.cat((static, moving), dim=1)
-        self._obstacle_vel[worlds] = torch.cat((torch.zeros_like(static), velocity), dim=1)
-        self._step_count[worlds] = 0
-        self._ep_collisions[worlds] = 0
-        self._ep_reward[worlds] = 0.0
+        drawn = {
+            "pos": start,
+            "heading": heading,
+            "target": target,
+            "obstacles": torch.cat((static, moving), dim=1),
+            "obstacle_vel": torch.cat((torch.zeros_like(static), velocity), dim=1),
+        }
+        for name, value in drawn.items():  # out of place: see _World
+            current = getattr(w, name)
+            setattr(w, name, value if worlds is None else current.index_put((worlds,), value))
+        for name in _World.CLEARED:
+            current = getattr(w, name)
+            cleared = (
+                torch.zeros_like(current) if worlds is None else current.index_fill(0, worlds, 0)
+            )
+            setattr(w, name, cleared)
 
     # ------------------------------------------------------------------- step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(("agents", "action"))
-        speed, omega = self._decode(action)
-        parked = self._reached
-        speed = speed.masked_fill(parked, 0.0)
-        omega = omega.masked_fill(parked, 0.0)
-        previous_distance = (self._target - self._pos).norm(dim=-1)
+        w = self._world
+        parked = w.reached
+        command = self._decode(tensordict.get(("agents", "action")))
+        speed, omega = command.masked_fill(parked.unsqueeze(-1), 0.0).unbind(-1)
         if self.kinematics == "unicycle":
-            self._pos, self._heading = unicycle_step(self._pos, self._heading, speed, omega, self.dt)
+            w.pos, w.heading = unicycle_step(w.pos, w.heading, speed, omega, self.dt)
         else:
-            self._pos, self._heading, self._steering = bicycle_step(
-                self._pos, self._heading, self._steering, speed, omega, self.dt,
-                self.wheelbase, self.max_steering,
+            w.pos, w.heading, w.steering = bicycle_step(
+                w.pos,
+                w.heading,
+                w.steering,
+                speed,
+                omega,
+                self.dt,
+                self.wheelbase,
+                self.max_steering,
             )
-        self._speed = speed
+        w.speed = speed
         self._move_obstacles()
 
-        distance = (self._target - self._pos).norm(dim=-1)
-        arrived = ~parked & (distance <= self.goal_radius)
-        self._reached = parked | arrived
-        obstacle_gap, agent_gap = self._gaps()
-        self._collided = (obstacle_gap <= self.collision_distance) | (
-            agent_gap <= self.agent_collision_distance
-        )
+        rel, dist = self._relative()
+        distance = dist[..., 0]
+        arrived = (distance <= self.goal_radius) & ~parked
+        w.reached = parked | arrived
+        if dist.shape[-1] > 1:
+            gaps = dist[..., 1:]  # to every obstacle and every other AGV
+            w.collided = (gaps <= self._body_radius).any(-1)
+            nearest_body = gaps.amin(-1)
+        else:  # nothing to collide with: one AGV and no obstacles
+            w.collided, nearest_body = self._no_collision, self._no_body
         reward = agv_reward(
             distance=distance,
-            previous_distance=previous_distance,
+            previous_distance=w.distance,
             arrived=arrived,
             parked=parked,
-            collided=self._collided,
-            nearest_body=torch.minimum(obstacle_gap, agent_gap),
+            collided=w.collided,
+            nearest_body=nearest_body,
             collision_distance=min(self.collision_distance, self.agent_collision_distance),
             weights=self.reward_weights,
         )
-        self._step_count += 1
-        self._ep_collisions += self._collided
-        self._ep_reward += reward
-        terminated = self._reached.all(dim=-1, keepdim=True)
-        return self._observe(reward=reward, terminated=terminated)
+        w.ep_steps = w.ep_steps + 1
+        w.ep_collisions = w.ep_collisions + w.collided
+        w.ep_reward = w.ep_reward + reward
+        terminated = w.reached.all(dim=-1, keepdim=True)
+        if not self.terminate_on_completion:
+            terminated = torch.zeros_like(terminated)
+        return self._observe(rel, dist, reward=reward, terminated=terminated)
 
-    def _decode(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if self.validate_actions:
-            self._check_action(action)
+    def _decode(self, action: torch.Tensor) -> torch.Tensor:
+        """The ``[B, n, 2]`` (speed, angular velocity) command of an action."""
+        table = self.action_table
         if self.continuous_actions:
-            return action[..., 0], action[..., 1]
+            if self.validate_actions:
+                self._check_continuous(action)
+            return action.to(table.dtype)
         if self.categorical_actions:
-            command = self.action_table[action]
-        else:
-            command = action.to(self.action_table.dtype) @ self.action_table
-        return command[..., 0], command[..., 1]
+            if self.validate_actions:
+                self._check_categorical(action)
+            return table[action]
+        if self.validate_actions:
+            return self._decode_checked_one_hot(action)
+        return action.to(table.dtype) @ table
 
-    def _check_action(self, action: torch.Tensor) -> None:
-        n, A = self.n_agents, self.action_table.shape[0]
-        B = self.num_envs
-        if self.continuous_actions:
-            expected = (B, n, 2)
-            if tuple(action.shape) != expected or not action.is_floating_point():
-                raise ValueError(
-                    f"action of shape {tuple(action.shape)} and dtype {action.dtype}: expected "
-                    f"a float tensor of shape {expected} (speed, angular velocity)"
-                )
-            if not torch.isfinite(action).all():
-                raise ValueError("action contains NaN or infinite values: expected finite floats")
-            spec = self.full_action_spec["agents", "action"]
-            if not spec.is_in(action):
-                raise ValueError(
-                    f"action out of range: expected speed in [0, {self._max_speed}] and angular "
-                    f"velocity in [-{self._max_angular_speed}, {self._max_angular_speed}], got "
-                    f"speed in [{action[..., 0].min():.3g}, {action[..., 0].max():.3g}] and "
-                    f"angular velocity in [{action[..., 1].min():.3g}, {action[..., 1].max():.3g}]"
-                )
-        elif self.categorical_actions:
-            if tuple(action.shape) != (B, n) or action.is_floating_point() or action.dtype == torch.bool:
-                raise ValueError(
-                    f"action of shape {tuple(action.shape)} and dtype {action.dtype}: expected an "
-                    f"integer tensor of shape {(B, n)} with values in [0, {A - 1}]"
-                )
-            if ((action < 0) | (action >= A)).any():
-                raise ValueError(
-                    f"action index out of range [{int(action.min())}, {int(action.max())}]: "
-                    f"expected values in [0, {A - 1}]"
-                )
-        else:
-            if tuple(action.shape) != (B, n, A) or action.is_complex():
-                raise ValueError(
-                    f"action of shape {tuple(action.shape)}: expected a one-hot tensor of shape "
-                    f"{(B, n, A)}"
-                )
-            values = action.to(torch.float32)
-            if not (((values == 0) | (values == 1)).all() and (values.sum(-1) == 1).all()):
-                raise ValueError(
-                    "action is not one-hot: expected exactly one 1 and zeros elsewhere in the "
-                    f"last dimension (size {A}); NaN or soft probabilities are not accepted"
-                )
+    def _check_continuous(self, action: torch.Tensor) -> None:
+        expected = (self.num_envs, self.n_agents, 2)
+        if tuple(action.shape) != expected or not action.is_floating_point():
+            raise ValueError(
+                f"action of shape {tuple(action.shape)} and dtype {action.dtype}: expected "
+                f"a float tensor of shape {expected} (speed, angular velocity)"
+            )
+        # one fused test; NaN fails every comparison
+        if bool(((action >= self._action_low) & (action <= self._action_high)).all()):
+            return
+        finite = torch.isfinite(action)
+        if not bool(finite.all()):
+            raise ValueError(
+                f"action contains NaN or infinite values ({action[~finite][:4].tolist()}): "
+                "expected finite floats"
+            )
+        raise ValueError(
+            f"action out of range: expected speed in [0, {self._max_speed}] and angular "
+            f"velocity in [-{self._max_angular_speed}, {self._max_angular_speed}], got "
+            f"speed in [{action[..., 0].min():.3g}, {action[..., 0].max():.3g}] and "
+            f"angular velocity in [{action[..., 1].min():.3g}, {action[..., 1].max():.3g}]"
+        )
+
+    def _check_categorical(self, action: torch.Tensor) -> None:
+        B, n, A = self.num_envs, self.n_agents, self.action_table.shape[0]
+        if (
+            tuple(action.shape) != (B, n)
+            or action.is_floating_point()
+            or action.is_complex()
+            or action.dtype == torch.bool
+        ):
+            raise ValueError(
+                f"action of shape {tuple(action.shape)} and dtype {action.dtype}: expected an "
+                f"integer tensor of shape {(B, n)} with values in [0, {A - 1}]"
+            )
+        low, high = (int(v) for v in torch.aminmax(action))
+        if low < 0 or high >= A:
+            raise ValueError(
+                f"action index out of range (got values in [{low}, {high}]): expected values "
+                f"in [0, {A - 1}]"
+            )
+
+    def _decode_checked_one_hot(self, action: torch.Tensor) -> torch.Tensor:
+        B, n, A = self.num_envs, self.n_agents, self.action_table.shape[0]
+        if tuple(action.shape) != (B, n, A) or action.is_complex():
+            raise ValueError(
+                f"action of shape {tuple(action.shape)}: expected a one-hot tensor of shape "
+                f"{(B, n, A)}"
+            )
+        values = action.to(self.action_table.dtype)
+        decoded = values @ self._table_and_ones  # [B, n, 3]: speed, angular velocity, row sum
+        # one-hot: every entry is 0 or 1 (x (x - 1) == 0; NaN fails) and every row sums to 1
+        if bool((values * (values - 1)).any() | (decoded[..., 2] != 1).any()):
+            raise ValueError(
+                "action is not one-hot: expected exactly one 1 and zeros elsewhere in the "
+                f"last dimension (size {A}); NaN or soft probabilities are not accepted"
+            )
+        return decoded[..., :2]
 
     def _move_obstacles(self) -> None:
         if self.n_moving_obstacles == 0:
             return
-        pos = self._obstacles + self._obstacle_vel * self.dt
-        outside = pos.abs() > self.arena_size
-        self._obstacle_vel = torch.where(outside, -self._obstacle_vel, self._obstacle_vel)
-        limit = self.arena_size
-        self._obstacles = torch.where(outside, pos.sign() * (2 * limit) - pos, pos)
+        w, limit = self._world, self.arena_size
+        pos = w.obstacles + w.obstacle_vel * self.dt
+        # a position that left the arena is mirrored back in, and that velocity flips
+        folded = 2 * pos.clamp(-limit, limit) - pos
+        w.obstacle_vel = torch.where(folded != pos, -w.obstacle_vel, w.obstacle_vel)
+        w.obstacles = folded
 
-    def _gaps(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Distance of each AGV to its nearest obstacle and nearest other AGV ``[B, n]``."""
-        inf = torch.full(self._pos.shape[:2], math.inf, device=self.device)
-        obstacle_gap = (
-            torch.cdist(self._pos, self._obstacles).amin(-1) if self._obstacles.shape[1] else inf
-        )
-        if self.n_agents > 1:
-            rel = self._pos[:, self._others] - self._pos.unsqueeze(2)  # [B, n, n-1, 2]
-            agent_gap = rel.norm(dim=-1).amin(-1)
-        else:
-            agent_gap = inf
-        return obstacle_gap, agent_gap
+    def _relative(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Offsets from each AGV as complex numbers ``[B, n, K]``, and their lengths.
 
-    def _observe(self, reward: torch.Tensor | None, terminated: torch.Tensor) -> TensorDictBase:
-        B, n = self.num_envs, self.n_agents
-        pos, cos_h, sin_h = self._pos, self._heading.cos(), self._heading.sin()
-        own = [pos, cos_h.unsqueeze(-1), sin_h.unsqueeze(-1), self._speed.unsqueeze(-1)]
-        if self.kinematics == "bicycle":
-            own.append(self._steering.unsqueeze(-1))
-        features = [torch.cat(own, -1)]
-
-        def ego(rel: torch.Tensor) -> torch.Tensor:  # [B, n, K, 2] -> [B, n, 3K]
-            local = to_ego_frame(rel, cos_h, sin_h)
-            return torch.cat((local, rel.norm(dim=-1, keepdim=True)), -1).flatten(-2)
-
-        to_target = (self._target - pos).unsqueeze(2)
-        distance = to_target.squeeze(2).norm(dim=-1)
-        features.append(ego(to_target))
-        k = self.n_observed_obstacles
-        if k:
-            rel = self._obstacles.unsqueeze(1) - pos.unsqueeze(2)  # [B, n, M, 2]
-            order = rel.norm(dim=-1).argsort(dim=-1)[..., :k]
-            features.append(ego(rel.gather(2, order.unsqueeze(-1).expand(B, n, k, 2))))
+        ``K = 1 + M + (n - 1)``: the AGV's target, the ``M`` obstacles in index
+        order, then the other AGVs in turn after it (``i + 1, i + 2, ...`` mod
+        ``n``). ``x + iy`` keeps both coordinates in one element, so that a
+        rotation is one product.
+        """
+        B, n, w = self.num_envs, self.n_agents, self._world
+        pos = torch.view_as_complex(w.pos)
+        points = [torch.view_as_complex(w.target).unsqueeze(2)]
+        if w.obstacles.shape[1]:
+            points.append(torch.view_as_complex(w.obstacles).unsqueeze(1).expand(B, n, -1))
         if n > 1:
-            features.append(ego(self._pos[:, self._others] - pos.unsqueeze(2)))
-        features.append(self._reached.unsqueeze(-1).to(pos.dtype))
-        observation = torch.cat(features, -1)
+            points.append(pos[:, self._others])
+        rel = torch.cat(points, 2) - pos.unsqueeze(2)
+        return rel, (rel * rel.conj()).real.sqrt()
 
-        truncated = (self._step_count >= self.max_steps).unsqueeze(-1)
-        steps = self._step_count.unsqueeze(-1).expand(B, n)
-        info = TensorDict(
-            position=pos.clone(),
-            heading=self._heading.clone(),
-            speed=self._speed.clone(),
-            target=self._target.clone(),
-            distance_to_target=distance,
-            collided=self._collided.clone(),
-            reached=self._reached.clone(),
-            episode_collisions=self._ep_collisions.clone(),
-            episode_reward=self._ep_reward.clone(),
-            episode_steps=steps.clone(),
-            batch_size=(B, n),
-            device=self.device,
+    def _observe(
+        self,
+        rel: torch.Tensor,
+        dist: torch.Tensor,
+        *,
+        reward: torch.Tensor | None,
+        terminated: torch.Tensor,
+    ) -> TensorDictBase:
+        w = self._world
+        M, k = w.obstacles.shape[1], self.n_observed_obstacles
+        world_size, agent_size, obstacle_size = self._sizes
+        unit = torch.polar(self._ones, w.heading)  # cos + i sin of the heading
+        own = [w.pos, torch.view_as_real(unit), w.speed.unsqueeze(-1)]
+        if self.kinematics == "bicycle":
+            own.append(w.steering.unsqueeze(-1))
+        seen_rel, seen_dist = rel, dist
+        if M > 1 or k < M:  # the k nearest obstacles, nearest first
+            order = dist[..., 1 : 1 + M].argsort(dim=-1)[..., :k] + 1
+            index = torch.cat((self._target_index, order, self._agent_index), -1)
+            seen_rel, seen_dist = rel.gather(-1, index), dist.gather(-1, index)
+        # rotating by -heading (Eq. 2, 4 and 6) is a product with conj(unit)
+        local = seen_rel * unit.conj().unsqueeze(-1)
+        bodies = torch.stack((local.real, local.imag, seen_dist), -1).flatten(2)
+        parked = w.reached.unsqueeze(-1).to(w.pos.dtype)
+        observation = torch.cat((*own, bodies, parked), -1)
+        w.distance = dist[..., 0]
+
+        # the state tensors go out as they are (see _World); the tensordicts are
+        # assembled without re-validation, their shapes being fixed by construction
+        new, dev = TensorDict._new_unsafe, self.device
+        info = new(
+            {
+                "position": w.pos,
+                "heading": w.heading,
+                "speed": w.speed,
+                "target": w.target,
+                "distance_to_target": w.distance,
+                "collided": w.collided,
+                "reached": w.reached,
+                "episode_collisions": w.ep_collisions,
+                "episode_reward": w.ep_reward,
+                "episode_steps": w.ep_steps,
+            },
+            batch_size=agent_size,
+            device=dev,
         )
-        agents = TensorDict(observation=observation, info=info, batch_size=(B, n), device=self.device)
+        agents = {"observation": observation, "info": info}
         if reward is not None:
-            agents.set("reward", reward.unsqueeze(-1))
-        out = TensorDict(
-            agents=agents,
-            obstacles=TensorDict(
-                position=self._obstacles.clone(), batch_size=self._obstacles.shape[:2], device=self.device
-            ),
-            done=terminated | truncated,
-            terminated=terminated,
-            truncated=truncated,
-            batch_size=(B,),
-            device=self.device,
+            agents["reward"] = reward.unsqueeze(-1)
+        truncated = w.ep_steps[:, :1] >= self.max_steps
+        return new(
+            {
+                "agents": new(agents, batch_size=agent_size, device=dev),
+                "obstacles": new({"position": w.obstacles}, batch_size=obstacle_size, device=dev),
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+            batch_size=world_size,
+            device=dev,
         )
-        return out
 
     # --------------------------------------------------------------- helpers
     def state_snapshot(self, world: int = 0) -> dict[str, torch.Tensor]:
         """A copy of one world's state (positions, headings, targets, obstacles) for rendering."""
+        w = self._world
         return {
-            "position": self._pos[world].clone(),
-            "heading": self._heading[world].clone(),
-            "target": self._target[world].clone(),
-            "reached": self._reached[world].clone(),
-            "obstacles": self._obstacles[world].clone(),
+            "position": w.pos[world].clone(),
+            "heading": w.heading[world].clone(),
+            "target": w.target[world].clone(),
+            "reached": w.reached[world].clone(),
+            "obstacles": w.obstacles[world].clone(),
             "n_moving_obstacles": torch.tensor(self.n_moving_obstacles),
         }
 

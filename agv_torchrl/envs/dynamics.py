@@ -72,10 +72,7 @@ def unicycle_step(
         >>> pos
         tensor([[0.0500, 0.0000]])
     """
-    step = (speed * dt).unsqueeze(-1)
-    direction = torch.stack((heading.cos(), heading.sin()), dim=-1)
-    new_position = position + step * direction
-    return new_position, wrap_angle(heading + angular_velocity * dt)
+    return _advance(position, heading, speed, dt), wrap_angle(heading + angular_velocity * dt)
 
 
 def bicycle_step(
@@ -100,11 +97,17 @@ def bicycle_step(
         0.1
     """
     new_steering = (steering + steering_rate * dt).clamp(-max_steering, max_steering)
-    step = (speed * dt).unsqueeze(-1)
-    direction = torch.stack((heading.cos(), heading.sin()), dim=-1)
-    new_position = position + step * direction
+    new_position = _advance(position, heading, speed, dt)
     new_heading = wrap_angle(heading + speed * torch.tan(new_steering) / wheelbase * dt)
     return new_position, new_heading, new_steering
+
+
+def _advance(
+    position: torch.Tensor, heading: torch.Tensor, speed: torch.Tensor, dt: float
+) -> torch.Tensor:
+    """``position + speed dt (cos heading, sin heading)``, the Euler step of ``x`` and ``y``."""
+    # polar(r, theta) = r (cos theta + i sin theta): the step as one complex number
+    return position + torch.view_as_real(torch.polar(speed * dt, heading.to(speed.dtype)))
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
@@ -127,8 +130,9 @@ def to_ego_frame(relative: torch.Tensor, cos_h: torch.Tensor, sin_h: torch.Tenso
         >>> import math
         >>> rel = torch.tensor([[[0.0, 1.0]]])  # straight "north" of the observer
         >>> h = torch.tensor([math.pi / 2])     # observer faces north
-        >>> to_ego_frame(rel, h.cos(), h.sin()).round(decimals=4)
-        tensor([[[1., 0.]]])
+        >>> local = to_ego_frame(rel, h.cos(), h.sin())  # straight ahead
+        >>> torch.allclose(local, torch.tensor([[[1.0, 0.0]]]), atol=1e-6)
+        True
     """
     c = cos_h.unsqueeze(-1)
     s = sin_h.unsqueeze(-1)

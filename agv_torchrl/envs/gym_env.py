@@ -16,6 +16,14 @@ from tensordict import TensorDict
 from agv_torchrl.envs.agv_env import AGVEnv
 from agv_torchrl.envs.rendering import render_frames
 
+_RENDERED = (
+    ("agents", "info"),
+    ("obstacles", "position"),
+    ("next", "agents", "info"),
+    ("next", "obstacles", "position"),
+    ("next", "done"),
+)
+
 
 class AGVGymEnv(gym.Env):
     """Single-AGV path planning with ``Discrete(10)`` actions (the paper's Table 1).
@@ -61,17 +69,21 @@ class AGVGymEnv(gym.Env):
         if seed is not None:
             self.core.set_seed(seed)
         self._td = self.core.reset()
-        self._history = [TensorDict(self._td.clone(), next=self._td.clone())]
+        first = self._td.clone()
+        first.set("next", self._td.clone())
+        self._history = [first]
         return self._obs(self._td), self._info(self._td)
 
     def step(self, action):
         if self._td is None:
             raise RuntimeError("step() called before reset()")
         if not self.action_space.contains(action):
-            raise ValueError(f"action={action!r}: expected an integer in [0, {self.action_space.n - 1}]")
+            raise ValueError(
+                f"action={action!r}: expected an integer in [0, {self.action_space.n - 1}]"
+            )
         self._td.set(("agents", "action"), torch.tensor([[int(action)]], device=self.core.device))
         stepped = self.core.step(self._td)
-        self._history.append(stepped)
+        self._history = [*self._history[-self.core.max_steps :], stepped]
         nxt = stepped["next"]
         self._td = nxt.exclude("agents").clone()
         self._td.set("agents", nxt["agents"].exclude("reward"))
@@ -87,11 +99,15 @@ class AGVGymEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array" or not self._history:
             return None  # gymnasium's convention when no frame can be drawn
-        rollout = torch.stack([h for h in self._history[-self.core.max_steps :]], dim=0)
+        # the reset entry and the steps differ in their other keys: keep what is drawn
+        rollout = torch.stack([h.select(*_RENDERED) for h in self._history], dim=0)
         c = self.core
         return render_frames(
-            rollout, arena_size=c.arena_size, goal_radius=c.goal_radius,
-            collision_distance=c.collision_distance, n_moving_obstacles=c.n_moving_obstacles,
+            rollout,
+            arena_size=c.arena_size,
+            goal_radius=c.goal_radius,
+            collision_distance=c.collision_distance,
+            n_moving_obstacles=c.n_moving_obstacles,
         )[-1]
 
     @staticmethod
@@ -101,4 +117,5 @@ class AGVGymEnv(gym.Env):
     @staticmethod
     def _info(td) -> dict[str, Any]:
         info = td["agents", "info"][0, 0]
-        return {k: v.cpu().numpy() for k, v in sorted(info.items())}
+        # copies: the env hands out its state tensors, and gymnasium users keep infos
+        return {k: v.cpu().numpy().copy() for k, v in sorted(info.items())}

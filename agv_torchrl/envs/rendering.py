@@ -15,8 +15,16 @@ import torch
 from PIL import Image, ImageDraw
 from tensordict import TensorDictBase
 
-_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189),
-           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34)]
+_COLORS = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+]
 
 
 def render_frames(
@@ -88,21 +96,31 @@ def render_frames(
         for j in range(n_obs):
             x, y = px(obstacles[t, j])
             moving = j >= n_obs - n_moving_obstacles
-            draw.ellipse((x - r_obs, y - r_obs, x + r_obs, y + r_obs),
-                         outline=(60, 60, 60), fill=None if moving else (60, 60, 60), width=2)
+            draw.ellipse(
+                (x - r_obs, y - r_obs, x + r_obs, y + r_obs),
+                outline=(60, 60, 60),
+                fill=None if moving else (60, 60, 60),
+                width=2,
+            )
         for i in range(positions.shape[1]):
             color = _COLORS[i % len(_COLORS)]
             tx, ty = px(targets[t, i])
             r_goal = goal_radius * scale
-            draw.ellipse((tx - r_goal, ty - r_goal, tx + r_goal, ty + r_goal), outline=color, width=2)
+            draw.ellipse(
+                (tx - r_goal, ty - r_goal, tx + r_goal, ty + r_goal), outline=color, width=2
+            )
             trail = [px(p) for p in positions[start : t + 1, i]]
             if len(trail) > 1:
                 draw.line(trail, fill=color, width=1)
             x, y = px(positions[t, i])
             r = max(0.04 * scale, 3)
-            draw.ellipse((x - r, y - r, x + r, y + r), fill=color if not reached[t, i] else (0, 200, 0))
+            draw.ellipse(
+                (x - r, y - r, x + r, y + r), fill=color if not reached[t, i] else (0, 200, 0)
+            )
             h = float(headings[t, i])
-            draw.line((x, y, x + 2 * r * math.cos(h), y - 2 * r * math.sin(h)), fill=(0, 0, 0), width=2)
+            draw.line(
+                (x, y, x + 2 * r * math.cos(h), y - 2 * r * math.sin(h)), fill=(0, 0, 0), width=2
+            )
         frames.append(np.asarray(image))
         if t >= 1 and bool(done[t - 1]):
             start = t + 1  # the episode ended at this frame: the next one starts afresh

@@ -40,8 +40,13 @@ class RewardWeights:
     pre_collision_radius: float = 0.15
 
     def __post_init__(self) -> None:
-        for name in ("arrival_reward", "distance_weight", "progress_weight",
-                     "collision_penalty", "proximity_weight"):
+        for name in (
+            "arrival_reward",
+            "distance_weight",
+            "progress_weight",
+            "collision_penalty",
+            "proximity_weight",
+        ):
             value = getattr(self, name)
             if not (value >= 0.0 and value < float("inf")):
                 raise ValueError(f"{name}={value!r}: expected a finite value >= 0")
@@ -84,12 +89,14 @@ def agv_reward(
         100.45
     """
     w = weights
-    reward = -w.distance_weight * distance.clamp(max=w.pre_arrival_radius)
-    reward = reward + w.progress_weight * (previous_distance - distance)
-    reward = reward + w.arrival_reward * arrived.to(distance.dtype)
-    reward = reward - w.collision_penalty * collided.to(distance.dtype)
-    ramp = (w.pre_collision_radius - nearest_body) / max(
-        w.pre_collision_radius - collision_distance, 1e-6
+    # in place on fresh tensors: a handful of kernels per step
+    reward = distance.clamp(max=w.pre_arrival_radius).mul_(-w.distance_weight)
+    reward.add_(previous_distance - distance, alpha=w.progress_weight)
+    reward.add_(arrived, alpha=w.arrival_reward)
+    reward.add_(collided, alpha=-w.collision_penalty)
+    # (R - o) / (R - c), clipped to [0, 1]
+    ramp = nearest_body.sub(w.pre_collision_radius).div_(
+        -max(w.pre_collision_radius - collision_distance, 1e-6)
     )
-    reward = reward - w.proximity_weight * ramp.clamp(0.0, 1.0)
-    return reward.masked_fill(parked, 0.0)
+    reward.add_(ramp.clamp_(0.0, 1.0), alpha=-w.proximity_weight)
+    return reward.masked_fill_(parked, 0.0)

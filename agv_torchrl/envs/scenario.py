@@ -10,14 +10,21 @@ Spawn rules (see ``docs/envs/agv.md``, "Starting State"):
   ``|b| / omega_max + d / v_max <= reach_margin * max_steps * dt``. Turning on the
   spot then driving straight reaches it in time, so every target is reachable
   within the episode (for the unicycle model).
-* Starts and targets are drawn from ``num_candidates`` joint candidates per world;
-  the first candidate whose targets lie inside the arena and whose starts and
-  targets are pairwise at least ``min_separation`` apart is used (if none
-  qualifies, the candidate with the largest separation is used: it still obeys
-  the reachability rule above).
-* Obstacles keep ``obstacle_clearance`` from every start and target. With
-  ``obstacles_on_path`` half of the candidates of static obstacle ``j`` lie near
-  the straight path of AGV ``j mod n_agents``, so that avoidance matters.
+* Starts and targets are drawn from ``num_candidates`` candidates per AGV and
+  world. Each AGV's candidates whose target lies inside the arena (with a
+  margin of ``min_separation / 2``) come first; joint candidate ``c`` takes the
+  ``c``-th candidate of every AGV. The first joint candidate whose targets all
+  lie inside and whose starts and targets are pairwise at least
+  ``min_separation`` apart is used (if none qualifies, the candidate with all
+  targets inside, if any, and the largest separation is used: it still obeys the
+  reachability rule above).
+* Obstacles keep ``obstacle_clearance`` from every start and target: each is
+  the first of ``num_candidates`` candidates that does (if none does, the one
+  farthest from the starts and targets). With ``obstacles_on_path`` half of the
+  candidates of static obstacle ``j`` lie near the straight path of AGV
+  ``j mod n_agents`` (at 30-70% of its length, within ``obstacle_clearance / 2``
+  of the line), so that avoidance matters. Moving obstacles are placed like
+  off-path static ones and get a uniformly random direction.
 """
 
 from __future__ import annotations
@@ -91,7 +98,15 @@ def sample_agents(
     direction = heading + bearing
     target = start + distance.unsqueeze(-1) * torch.stack((direction.cos(), direction.sin()), -1)
 
-    inside = (target.abs() <= inner).all(-1).all(-1)
+    # each AGV's candidates with a target inside the arena first (a stable sort of
+    # independent draws), so that the joint candidates are mostly inside
+    own_inside = (target.abs() <= inner).all(-1)  # [W, C, n]
+    order = (~own_inside).to(torch.int8).argsort(dim=1, stable=True)
+    start = start.gather(1, order.unsqueeze(-1).expand_as(start))
+    heading = heading.gather(1, order)
+    target = target.gather(1, order.unsqueeze(-1).expand_as(target))
+
+    inside = own_inside.gather(1, order).all(-1)
     separation = torch.minimum(_pairwise_min_distance(start), _pairwise_min_distance(target))
     valid = inside & (separation >= min_separation)
     score = separation.clamp(max=min_separation) + inside.float()

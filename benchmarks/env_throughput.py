@@ -1,0 +1,165 @@
+"""Env steps per second of AGVEnv, VMAS ``navigation`` and MPE2 ``simple_spread_v3``.
+
+Throughput is ``num_envs * steps / seconds`` (world-steps per second) with random
+actions on one CPU thread (``torch.set_num_threads(1)``).
+
+* ``AGVEnv`` and VMAS (through TorchRL's ``VmasEnv``) are stepped on the same path,
+  a tight loop of ``td = env.rand_action(td); td = env.step(td); td = step_mdp(td)``
+  after one ``reset``. No reset happens inside the timed loop: AGVEnv worlds run on
+  past their 25-step truncation (their physics does not change), VMAS has no step
+  limit by default. Both envs keep their defaults (AGVEnv: one-hot actions with
+  ``validate_actions=True``; VMAS: continuous actions, 12 lidar rays).
+* MPE2 is the PettingZoo parallel API, one Python object per world: ``num_envs``
+  copies are stepped in a plain sequential loop with ``action_space(a).sample()``
+  actions and reset when done. Its cost grows linearly in the copies, so at most
+  ``--mpe-max-copies`` copies are timed and their per-world rate is reported.
+
+Each cell is the best of ``--repeats`` timings of at least ``--min-time`` seconds.
+``--with-reset`` adds an AGVEnv/VMAS table on ``env.step_and_maybe_reset`` with
+25-step episodes (partial resets included), the path a collector takes.
+
+Usage::
+
+    python benchmarks/env_throughput.py                      # the full table
+    python benchmarks/env_throughput.py --sizes 1024 --agents 2 --envs agv vmas
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+import warnings
+from collections.abc import Callable
+
+import torch
+from torchrl.envs.utils import step_mdp
+
+from agv_torchrl.envs import AGVEnv
+
+ENVS = ("agv", "vmas", "mpe2")
+
+
+def _time(run: Callable[[int], int], min_time: float, repeats: int) -> float:
+    """Best world-steps per second of ``run(steps) -> world_steps`` over ``repeats``."""
+    run(3)  # warm-up
+    best = 0.0
+    for _ in range(repeats):
+        steps, start = 4, time.perf_counter()
+        done = run(steps)
+        elapsed = time.perf_counter() - start
+        while elapsed < min_time:  # grow until the timing is long enough
+            steps = max(steps * 2, int(steps * min_time / max(elapsed, 1e-9) * 1.2))
+            start = time.perf_counter()
+            done = run(steps)
+            elapsed = time.perf_counter() - start
+        best = max(best, done / elapsed)
+    return best
+
+
+def torchrl_runner(env, *, with_reset: bool) -> Callable[[int], int]:
+    """The loop timed for AGVEnv and VmasEnv: random actions, ``step``, ``step_mdp``."""
+    state = {"td": env.reset()}
+    worlds = env.batch_size.numel()
+
+    def run(steps: int) -> int:
+        td = state["td"]
+        for _ in range(steps):
+            td = env.rand_action(td)
+            if with_reset:
+                _, td = env.step_and_maybe_reset(td)
+            else:
+                td = step_mdp(env.step(td))
+        state["td"] = td
+        return steps * worlds
+
+    return run
+
+
+def make_agv(num_envs: int, n_agents: int, max_steps: int = 25) -> AGVEnv:
+    return AGVEnv(num_envs=num_envs, n_agents=n_agents, max_steps=max_steps, seed=0)
+
+
+def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None):
+    from torchrl.envs.libs.vmas import VmasEnv
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return VmasEnv(
+            "navigation",
+            num_envs=num_envs,
+            n_agents=n_agents,
+            max_steps=max_steps,
+            device="cpu",
+            seed=0,
+        )
+
+
+def mpe2_runner(num_envs: int, n_agents: int, max_copies: int) -> tuple[Callable[[int], int], int]:
+    """Sequential loop over ``min(num_envs, max_copies)`` PettingZoo parallel envs."""
+    from mpe2 import simple_spread_v3
+
+    copies = min(num_envs, max_copies)
+    envs = [simple_spread_v3.parallel_env(N=n_agents, max_cycles=25) for _ in range(copies)]
+    for i, env in enumerate(envs):
+        env.reset(seed=i)
+        for agent in env.possible_agents:
+            env.action_space(agent).seed(i)
+
+    def run(steps: int) -> int:
+        for _ in range(steps):
+            for env in envs:
+                if not env.agents:
+                    env.reset()
+                env.step({a: env.action_space(a).sample() for a in env.agents})
+        return steps * copies
+
+    return run, copies
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    parser.add_argument("--agents", type=int, nargs="+", default=[1, 2, 4])
+    parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
+    parser.add_argument("--min-time", type=float, default=0.5)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--mpe-max-copies", type=int, default=64)
+    parser.add_argument("--with-reset", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+
+    print(
+        f"# {platform.machine()}, {torch.get_num_threads()} torch thread, torch {torch.__version__}"
+    )
+    header = "| num_envs | AGVs | " + " | ".join(f"{e} steps/s" for e in args.envs)
+    if {"agv", "vmas"} <= set(args.envs):
+        header += " | AGV / VMAS"
+    print(header + " |")
+    print("|" + "---|" * (header.count("|")))
+    notes = set()
+    for n_agents in args.agents:
+        for num_envs in args.sizes:
+            rate = {}
+            for name in args.envs:
+                if name == "agv":
+                    run = torchrl_runner(make_agv(num_envs, n_agents), with_reset=args.with_reset)
+                elif name == "vmas":
+                    env = make_vmas(num_envs, n_agents, 25 if args.with_reset else None)
+                    run = torchrl_runner(env, with_reset=args.with_reset)
+                else:
+                    run, copies = mpe2_runner(num_envs, n_agents, args.mpe_max_copies)
+                    if copies < num_envs:
+                        notes.add(f"mpe2 at num_envs={num_envs}: {copies} copies timed")
+                rate[name] = _time(run, args.min_time, args.repeats)
+            cells = [f"{rate[e]:,.0f}" for e in args.envs]
+            if "agv" in rate and "vmas" in rate:
+                cells.append(f"{rate['agv'] / rate['vmas']:.1f}x")
+            print(f"| {num_envs} | {n_agents} | " + " | ".join(cells) + " |", flush=True)
+    for note in sorted(notes):
+        print(f"- {note}")
+
+
+if __name__ == "__main__":
+    main()
