@@ -202,9 +202,19 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
                 "| sampler | median (ms) | mean (ms) | median / TorchRL PER | mean / TorchRL PER |",
                 "|---|---:|---:|---:|---:|",
             ]
-            for name, med, mean, rmed, rmean in _rows(times, ref):
+            rows = _rows(times, ref)
+            for name, med, mean, rmed, rmean in rows:
                 lines.append(f"| {name} | {med:.3f} | {mean:.3f} | {rmed:.2f} | {rmean:.2f} |")
             lines.append("")
+            if op == "sample_update":
+                _, _, _, rmed, rmean = rows[0]
+                verdict = "met" if max(rmed, rmean) <= 1.5 else "missed"
+                lines += [
+                    f"Bar (sample + update at most 1.5x TorchRL's `PrioritizedSampler`, "
+                    f"ranks exact): **{verdict}** here, at {rmed:.2f}x (median) and "
+                    f"{rmean:.2f}x (mean).",
+                    "",
+                ]
         del benches
     return "\n".join(lines) + "\n"
 

@@ -48,6 +48,8 @@ _RECENT_FLAG = np.int64(-(2**63))
 _KEY_MASK = np.int64(2**63 - 1)
 # positions and counts (capacity < 2**31)
 _POS = np.int32
+# block size of the fence over the sorted array (a power of two)
+_FENCE = 16
 _STATE_VERSION = 1
 _METADATA_FILE = "rank_sampler_metadata.json"
 _PRIORITY_FILE = "rank_sampler_priority.npy"
@@ -373,7 +375,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         # sorted array of keys (as of the last fold) and the sorted positions
         # of its stale entries
         self._sorted = np.empty(0, dtype=np.int64)
-        self._sorted_t = torch.from_numpy(self._sorted)
+        self._fence: np.ndarray | None = None  # every _FENCE-th key, built on demand
         self._buffers: tuple[np.ndarray, ...] | None = None  # allocated by the first fold
         self._stale = np.empty(0, dtype=_POS)
         # recent entries: sorted keys, and for each the number of valid
@@ -452,14 +454,10 @@ class RankPrioritizedSampler(PrioritizedSampler):
 
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()
-        # the torch view and the fold buffers are rebuilt on demand
-        state["_sorted_t"] = None
+        # the fold buffers and the fence are rebuilt on demand
         state["_buffers"] = None
+        state["_fence"] = None
         return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._sorted_t = torch.from_numpy(self._sorted)
 
     def _maybe_init_from_storage(self, storage: Storage | None) -> None:
         # the parent rebuilds its trees here; priorities stay on the CPU
@@ -640,10 +638,27 @@ class RankPrioritizedSampler(PrioritizedSampler):
         )
 
     def _search_sorted_array(self, keys: np.ndarray) -> np.ndarray:
-        """Insertion points of ``keys`` in the big sorted array (torch's search is the fastest here)."""
-        if not len(self._sorted):
-            return np.zeros(len(keys), dtype=_POS)
-        return torch.searchsorted(self._sorted_t, torch.from_numpy(keys), out_int32=True).numpy()
+        """Insertion points (``searchsorted``, side left) of ``keys`` in the big sorted array.
+
+        A fence of every ``_FENCE``-th key (small enough to stay in cache)
+        gives the block, then a binary search inside the blocks runs level by
+        level over all the keys at once, so that their memory accesses overlap
+        (a plain ``searchsorted`` waits for each key's ~20 dependent loads).
+        """
+        sorted_ = self._sorted
+        n = len(sorted_)
+        if n < 4 * _FENCE * _FENCE:
+            return _count_below(sorted_, keys)
+        if self._fence is None:
+            self._fence = sorted_[_FENCE - 1 :: _FENCE].copy()
+        lo = np.searchsorted(self._fence, keys) * _FENCE  # answer in [lo, lo + _FENCE]
+        half = _FENCE // 2
+        while half:
+            probe = np.minimum(lo + (half - 1), n - 1)
+            lo += np.where(sorted_[probe] < keys, half, 0)
+            half //= 2
+        lo += sorted_[np.minimum(lo, n - 1)] < keys
+        return np.minimum(lo, n).astype(_POS)
 
     def _set_keys(self, idx: np.ndarray, keys: np.ndarray) -> None:
         """Moves the (unique, sorted) slots ``idx`` to their new ``keys``."""
@@ -722,7 +737,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         out[rest] = kept
         self._slot[self._recent & _SLOT_MASK] = self._recent
         self._sorted = out
-        self._sorted_t = torch.from_numpy(out)
+        self._fence = None
         self._stale = np.empty(0, dtype=_POS)
         self._recent = np.empty(0, dtype=np.int64)
         self._above = np.empty(0, dtype=_POS)
@@ -923,7 +938,6 @@ class RankPrioritizedSampler(PrioritizedSampler):
             self._sorted = np.sort(keys)
             self._slot[slots] = keys
             self._n = len(slots)
-            self._sorted_t = torch.from_numpy(self._sorted)
 
     def state_dict(self) -> dict[str, Any]:
         """Configuration and per-slot priorities; the ranking is rebuilt on load."""

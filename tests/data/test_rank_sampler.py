@@ -165,6 +165,31 @@ class TestRankPrioritizedSampler:
             got, _, _ = sampler._keys_at_ranks(np.arange(1, sampler.size + 1))
             np.testing.assert_array_equal(got, expect)
 
+    def test_ranks_exact_with_a_large_sorted_array(self):
+        # large enough for the fenced search of the sorted array, with ties
+        rng = np.random.default_rng(7)
+        cap = 3001
+        sampler = make_sampler(cap, fold_threshold=400)
+        storage = filled_storage(cap)
+        sampler.update_priority(torch.arange(cap), torch.from_numpy(rng.integers(0, 5, cap) * 1.0))
+        sampler._fold()
+        keys = np.sort(rng.integers(-5, 2**63 - 5, 500))
+        keys[:2] = [sampler._sorted[0], sampler._sorted[-1] + 1]
+        np.testing.assert_array_equal(
+            sampler._search_sorted_array(np.sort(keys)),
+            np.searchsorted(sampler._sorted, np.sort(keys)),
+        )
+        for step in range(20):
+            index = (
+                sampler.sample(storage, 200)[0]
+                if step % 2
+                else torch.from_numpy(rng.integers(0, cap, 200))
+            )
+            sampler.update_priority(index, torch.from_numpy(rng.random(200)))
+            expect = np.sort(sampler._slot[sampler._slot != -1] & (2**63 - 1))
+            got, _, _ = sampler._keys_at_ranks(np.arange(1, cap + 1))
+            np.testing.assert_array_equal(got, expect)
+
     def test_rank_one_follows_each_update(self):
         # alpha = 50, offset = 0: rank 1 gets all the mass (2**-50 for rank 2)
         n = 200
