@@ -2,6 +2,7 @@
 
 import gymnasium as _gym
 
+from agv_torchrl.checkpoint import TrainedPolicy, load_checkpoint
 from agv_torchrl.envs import AGVEnv
 
 __version__ = "0.1.0"
@@ -9,4 +10,4 @@ __version__ = "0.1.0"
 if "agv_torchrl/AGV-v0" not in _gym.registry:
     _gym.register(id="agv_torchrl/AGV-v0", entry_point="agv_torchrl.envs.gym_env:AGVGymEnv")
 
-__all__ = ["AGVEnv", "__version__"]
+__all__ = ["AGVEnv", "TrainedPolicy", "__version__", "load_checkpoint"]

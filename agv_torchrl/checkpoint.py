@@ -60,7 +60,11 @@ def _atomic_save(obj: Any, path: Path) -> None:
 def _read(path: str | Path) -> dict:
     path = Path(path)
     if path.is_dir():
-        path = path / "checkpoints" / "last.pt" if (path / "checkpoints").is_dir() else path / "last.pt"
+        path = (
+            path / "checkpoints" / "last.pt"
+            if (path / "checkpoints").is_dir()
+            else path / "last.pt"
+        )
     if not path.is_file():
         raise FileNotFoundError(
             f"checkpoint {str(path)!r} does not exist: expected a .pt file written by agv-train "

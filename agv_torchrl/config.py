@@ -148,7 +148,7 @@ class TrainConfig:
     """The training budget and schedule (counted in episodes, as the paper does)."""
 
     episodes: int = 30_000
-    num_envs: int = 50
+    num_envs: int = 100
     batch_size: int = 1024
     update_every: int = 100
     learning_starts: int | None = None
@@ -262,8 +262,13 @@ def config_from_dict(data: dict) -> Config:
         'maddpg_per'
     """
     sections = {
-        "env": EnvConfig, "algo": AlgoConfig, "buffer": BufferConfig, "train": TrainConfig,
-        "eval": EvalConfig, "checkpoint": CheckpointConfig, "logger": LoggerConfig,
+        "env": EnvConfig,
+        "algo": AlgoConfig,
+        "buffer": BufferConfig,
+        "train": TrainConfig,
+        "eval": EvalConfig,
+        "checkpoint": CheckpointConfig,
+        "logger": LoggerConfig,
     }
     kwargs = {k: sections[k](**v) if k in sections else v for k, v in data.items()}
     return Config(**kwargs)

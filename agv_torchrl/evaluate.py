@@ -57,26 +57,35 @@ def evaluate_checkpoint(
         raise ValueError(f"gif_episodes={gif_episodes!r}: expected an integer >= 0")
     state_path = _read(checkpoint)["path"]
     trained = load_checkpoint(state_path, device=device)
-    env = trained.make_env(num_envs=min(episodes, 1000), seed=seed, terminate_on_completion=False,
-                           validate_actions=False)
+    env = trained.make_env(
+        num_envs=min(episodes, 1000),
+        seed=seed,
+        terminate_on_completion=False,
+        validate_actions=False,
+    )
     summary = summarize(evaluate_policy(trained.policy, env, episodes=episodes, seed=seed))
     summary.update(
-        checkpoint=str(state_path), seed=seed, algo=trained.config.algo.name,
-        n_agents=trained.config.env.n_agents, train_episodes=trained.counters["episode"],
+        checkpoint=str(state_path),
+        seed=seed,
+        algo=trained.config.algo.name,
+        n_agents=trained.config.env.n_agents,
+        train_episodes=trained.counters["episode"],
     )
     out = Path(out_dir) if out_dir is not None else state_path.parent.parent
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.json").write_text(json.dumps(summary, indent=2))
     if gif_episodes:
-        gif_env = trained.make_env(num_envs=gif_episodes, seed=seed,
-                                   terminate_on_completion=False)
+        gif_env = trained.make_env(num_envs=gif_episodes, seed=seed, terminate_on_completion=False)
         with torch.no_grad():
             rollout = gif_env.rollout(gif_env.max_steps, trained.policy)
         frames = []
         for world in range(gif_episodes):
             frames += render_frames(
-                rollout, world=world, arena_size=gif_env.arena_size,
-                goal_radius=gif_env.goal_radius, collision_distance=gif_env.collision_distance,
+                rollout,
+                world=world,
+                arena_size=gif_env.arena_size,
+                goal_radius=gif_env.goal_radius,
+                collision_distance=gif_env.collision_distance,
                 n_moving_obstacles=gif_env.n_moving_obstacles,
             )
         summary["gif"] = str(write_gif(frames, out / "eval.gif"))
@@ -86,14 +95,27 @@ def evaluate_checkpoint(
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="evaluate")
 def main(cfg: DictConfig) -> dict:
     summary = evaluate_checkpoint(
-        cfg.checkpoint, episodes=cfg.episodes, seed=cfg.seed, gif_episodes=cfg.gif_episodes,
-        out_dir=cfg.out_dir, device=cfg.device,
+        cfg.checkpoint,
+        episodes=cfg.episodes,
+        seed=cfg.seed,
+        gif_episodes=cfg.gif_episodes,
+        out_dir=cfg.out_dir,
+        device=cfg.device,
     )
     for name in ("coverage", "collision_rate", "reward"):
-        log.info("%-15s %.4f +- %.4f (95%% CI, %d episodes)", name, summary[name],
-                 summary[f"{name}_ci95"], summary["episodes"])
-    log.info("wrote %s", Path(summary["checkpoint"]).parent.parent / "eval.json"
-             if cfg.out_dir is None else Path(cfg.out_dir) / "eval.json")
+        log.info(
+            "%-15s %.4f +- %.4f (95%% CI, %d episodes)",
+            name,
+            summary[name],
+            summary[f"{name}_ci95"],
+            summary["episodes"],
+        )
+    log.info(
+        "wrote %s",
+        Path(summary["checkpoint"]).parent.parent / "eval.json"
+        if cfg.out_dir is None
+        else Path(cfg.out_dir) / "eval.json",
+    )
     return summary
 
 

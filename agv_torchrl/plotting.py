@@ -36,16 +36,19 @@ def plot_training_curves(metrics_csv: str | Path, out_png: str | Path) -> Path:
 
     cols = read_metrics(metrics_csv)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    panels = (("reward", "episode reward"), ("collision_rate", "collisions per AGV-step"),
-              ("coverage", "target coverage"))
-    for ax, (key, title) in zip(axes, panels):
+    panels = (
+        ("reward", "episode reward"),
+        ("collision_rate", "collisions per AGV-step"),
+        ("coverage", "target coverage"),
+    )
+    for ax, (key, title) in zip(axes, panels, strict=True):
         if key in cols:
             ax.plot(cols["episode"], cols[key], lw=0.8, alpha=0.6, label="training")
         eval_key = f"eval_{key}"
         if eval_key in cols:
-            pts = [(e, v) for e, v in zip(cols["episode"], cols[eval_key]) if v == v]
+            pts = [(e, v) for e, v in zip(cols["episode"], cols[eval_key], strict=True) if v == v]
             if pts:
-                ax.plot(*zip(*pts), "o-", ms=3, label="evaluation")
+                ax.plot(*zip(*pts, strict=True), "o-", ms=3, label="evaluation")
         ax.set_title(title)
         ax.set_xlabel("episode")
         ax.grid(alpha=0.3)

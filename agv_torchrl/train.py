@@ -47,8 +47,10 @@ def main(cfg: DictConfig) -> dict:
     summary = Trainer(config, run_dir).train()
     log.info(
         "done: %d episodes, reward %.2f, eval coverage %s, eval collision rate %s",
-        summary["episode"], summary.get("reward", float("nan")),
-        summary.get("eval_coverage"), summary.get("eval_collision_rate"),
+        summary["episode"],
+        summary.get("reward", float("nan")),
+        summary.get("eval_coverage"),
+        summary.get("eval_collision_rate"),
     )
     log.info("metrics: %s", run_dir / "metrics.csv")
     log.info("curves: %s", run_dir / "curves.png")

@@ -34,8 +34,18 @@ from agv_torchrl.objectives import MADDPGLoss, add_agent_done
 log = logging.getLogger(__name__)
 
 METRIC_COLUMNS = (
-    "episode", "frames", "updates", "reward", "coverage", "collision_rate",
-    "loss_actor", "loss_value", "fps", "eval_reward", "eval_coverage", "eval_collision_rate",
+    "episode",
+    "frames",
+    "updates",
+    "reward",
+    "coverage",
+    "collision_rate",
+    "loss_actor",
+    "loss_value",
+    "fps",
+    "eval_reward",
+    "eval_coverage",
+    "eval_collision_rate",
 )
 
 
@@ -130,10 +140,16 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
-        self.env = make_env(cfg, num_envs=cfg.train.num_envs, seed=cfg.seed,
-                            terminate_on_completion=False)
-        self.eval_env = make_env(cfg, num_envs=min(cfg.eval.episodes, 500), seed=cfg.eval.seed,
-                                 terminate_on_completion=False, validate_actions=False)
+        self.env = make_env(
+            cfg, num_envs=cfg.train.num_envs, seed=cfg.seed, terminate_on_completion=False
+        )
+        self.eval_env = make_env(
+            cfg,
+            num_envs=min(cfg.eval.episodes, 500),
+            seed=cfg.eval.seed,
+            terminate_on_completion=False,
+            validate_actions=False,
+        )
         self.actor, self.explore, self.critic, self.loss = make_learner(cfg, self.env)
         self.target_updater = SoftUpdate(self.loss, tau=cfg.algo.tau)
         self.optim_actor = torch.optim.Adam(
@@ -157,8 +173,13 @@ class Trainer:
         self._stop_signal: int | None = None
         self.frames_per_batch = cfg.train.num_envs * self.env.max_steps
         # ground truth, obstacle positions and collector ids stay out of the buffer
-        self.unreplayed_keys = [("agents", "info"), ("next", "agents", "info"), "obstacles",
-                                ("next", "obstacles"), "collector"]
+        self.unreplayed_keys = [
+            ("agents", "info"),
+            ("next", "agents", "info"),
+            "obstacles",
+            ("next", "obstacles"),
+            "collector",
+        ]
         self.metrics_path = self.run_dir / "metrics.csv"
         self.checkpoint_dir = self.run_dir / "checkpoints"
         resumed = None
@@ -171,6 +192,7 @@ class Trainer:
             total_frames=-1,
             reset_at_each_iter=True,
             exploration_type=ExplorationType.RANDOM,
+            auto_register_policy_transforms=False,  # the actors are stateless
         )
         if resumed is not None:
             # the collector's first reset drew from the env's generator: rewind it so
@@ -192,7 +214,9 @@ class Trainer:
         if backend == "tensorboard":
             return loggers.TensorboardLogger(exp_name=name, log_dir=str(self.run_dir / "logs"))
         return loggers.WandbLogger(
-            exp_name=name, save_dir=str(self.run_dir), project=self.cfg.logger.project,
+            exp_name=name,
+            save_dir=str(self.run_dir),
+            project=self.cfg.logger.project,
             offline=self.cfg.logger.wandb_mode == "offline",
         )
 
@@ -235,7 +259,10 @@ class Trainer:
         elif self.cfg.buffer.sampler == "proportional":
             self.buffer.update_tensordict_priority(batch)
         self.counters["updates"] += 1
-        return {"loss_actor": losses["loss_actor"].item(), "loss_value": losses["loss_value"].item()}
+        return {
+            "loss_actor": losses["loss_actor"].item(),
+            "loss_value": losses["loss_value"].item(),
+        }
 
     def _anneal_beta(self) -> None:
         sampler = self.buffer.sampler
@@ -252,8 +279,13 @@ class Trainer:
         self.counters["episode"] += self.cfg.train.num_envs
         self.counters["batches"] += 1
         row = {"episode": self.counters["episode"], "frames": self.counters["frames"]}
-        row.update({k: v for k, v in summarize(episode_metrics(data)).items()
-                    if k in ("reward", "coverage", "collision_rate")})
+        row.update(
+            {
+                k: v
+                for k, v in summarize(episode_metrics(data)).items()
+                if k in ("reward", "coverage", "collision_rate")
+            }
+        )
         losses = []
         if self.counters["frames"] >= self.cfg.train.start_after:
             self.counters["pending"] += data.numel()
@@ -295,8 +327,13 @@ class Trainer:
             except ValueError:  # not the main thread (e.g. a joblib worker)
                 previous = {}
                 break
-        bar = tqdm(total=cfg.train.episodes, initial=self.counters["episode"], unit="ep",
-                   disable=not cfg.train.progress, dynamic_ncols=True)
+        bar = tqdm(
+            total=cfg.train.episodes,
+            initial=self.counters["episode"],
+            unit="ep",
+            disable=not cfg.train.progress,
+            dynamic_ncols=True,
+        )
         row: dict = {}
         start, start_frames = time.perf_counter(), self.counters["frames"]
         try:
@@ -310,12 +347,19 @@ class Trainer:
                 last = self.counters["episode"] >= cfg.train.episodes
                 if last or self._crossed(cfg.eval.interval, before):
                     ev = self.evaluate()
-                    row.update(eval_reward=ev["reward"], eval_coverage=ev["coverage"],
-                               eval_collision_rate=ev["collision_rate"])
+                    row.update(
+                        eval_reward=ev["reward"],
+                        eval_coverage=ev["coverage"],
+                        eval_collision_rate=ev["collision_rate"],
+                    )
                 self._write_row(row)
                 bar.update(cfg.train.num_envs)
-                bar.set_postfix(fps=f"{row['fps']:.0f}", reward=f"{row['reward']:.1f}",
-                                cov=f"{row['coverage']:.2f}", col=f"{row['collision_rate']:.3f}")
+                bar.set_postfix(
+                    fps=f"{row['fps']:.0f}",
+                    reward=f"{row['reward']:.1f}",
+                    cov=f"{row['coverage']:.2f}",
+                    col=f"{row['collision_rate']:.3f}",
+                )
                 if last or self._crossed(cfg.checkpoint.interval, before):
                     self.save(f"episode_{self.counters['episode']}")
                 if self._stop_signal is not None:

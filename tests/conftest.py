@@ -11,13 +11,24 @@ torch.set_num_threads(1)
 def tiny_config():
     """A run of a few seconds: 4 worlds, 8 episodes, small batches and buffer."""
     from agv_torchrl.config import (
-        BufferConfig, CheckpointConfig, Config, EvalConfig, LoggerConfig, TrainConfig,
+        BufferConfig,
+        CheckpointConfig,
+        Config,
+        EvalConfig,
+        LoggerConfig,
+        TrainConfig,
     )
 
     def make(**sections):
         cfg = Config(
-            train=TrainConfig(episodes=8, num_envs=4, batch_size=32, update_every=10,
-                              learning_starts=64, progress=False),
+            train=TrainConfig(
+                episodes=8,
+                num_envs=4,
+                batch_size=32,
+                update_every=10,
+                learning_starts=64,
+                progress=False,
+            ),
             eval=EvalConfig(interval=4, episodes=4),
             buffer=BufferConfig(capacity=1000),
             checkpoint=CheckpointConfig(interval=4),

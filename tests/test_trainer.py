@@ -26,8 +26,11 @@ class TestTrainer:
     @pytest.mark.parametrize("n_agents", [1, 2])
     def test_every_algorithm_trains(self, tiny_config, tmp_path, algo, n_agents):
         reduction = "agent0" if algo == "ddpg_per" else "max"
-        cfg = tiny_config(algo={"name": algo, **ALGOS[algo]}, env={"n_agents": n_agents},
-                          buffer={"sampler": BUFFERS[algo], "reduction": reduction})
+        cfg = tiny_config(
+            algo={"name": algo, **ALGOS[algo]},
+            env={"n_agents": n_agents},
+            buffer={"sampler": BUFFERS[algo], "reduction": reduction},
+        )
         trainer = Trainer(cfg, tmp_path)
         before = _params(trainer)
         summary = trainer.train()
@@ -37,8 +40,16 @@ class TestTrainer:
         assert any(not torch.equal(before[k], after[k]) for k in actor_keys)
         rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
         assert [int(r["episode"]) for r in rows] == [4, 8]
-        for col in ("frames", "reward", "coverage", "collision_rate", "loss_actor", "loss_value",
-                    "fps", "eval_coverage"):
+        for col in (
+            "frames",
+            "reward",
+            "coverage",
+            "collision_rate",
+            "loss_actor",
+            "loss_value",
+            "fps",
+            "eval_coverage",
+        ):
             assert col in rows[0]
         assert rows[-1]["eval_coverage"] != ""
         assert (tmp_path / "curves.png").stat().st_size > 0
@@ -63,8 +74,9 @@ class TestTrainer:
         env = trained.make_env(num_envs=3, seed=1)
         out = trained.policy(env.reset())
         assert out["agents", "action"].shape == (3, 2, 10)
-        torch.testing.assert_close(trained.policy(env.reset())["agents", "action"].sum(-1),
-                                   torch.ones(3, 2))
+        torch.testing.assert_close(
+            trained.policy(env.reset())["agents", "action"].sum(-1), torch.ones(3, 2)
+        )
 
     def test_resume_equals_an_uninterrupted_run(self, tiny_config, tmp_path):
         full = Trainer(tiny_config(train={"episodes": 16}), tmp_path / "full")

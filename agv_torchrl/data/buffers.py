@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import torch
 from tensordict.utils import NestedKey
-from torchrl.data import LazyTensorStorage, PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import (
+    LazyTensorStorage,
+    PrioritizedSampler,
+    RandomSampler,
+    TensorDictReplayBuffer,
+)
 
 SAMPLERS = ("uniform", "rank", "proportional")
 REDUCTIONS = ("max", "mean", "min", "median", "agent0")

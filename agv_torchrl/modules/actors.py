@@ -95,8 +95,12 @@ def make_actor(
             return_log_prob=False,
         )
         noise = AdditiveGaussianModule(
-            spec=spec, sigma_init=noise_sigma, sigma_end=noise_sigma, annealing_num_steps=1,
-            action_key=action_key, device=device,
+            spec=spec,
+            sigma_init=noise_sigma,
+            sigma_end=noise_sigma,
+            annealing_num_steps=1,
+            action_key=action_key,
+            device=device,
         )
         return actor, TensorDictSequential(actor, noise)
     logits_key = (*group, "logits")

@@ -78,7 +78,10 @@ class MADDPGLoss(DDPGLoss):
         if logit_penalty < 0:
             raise ValueError(f"logit_penalty={logit_penalty!r}: expected >= 0")
         super().__init__(
-            actor_network, value_network, loss_function=loss_function, delay_actor=True,
+            actor_network,
+            value_network,
+            loss_function=loss_function,
+            delay_actor=True,
             delay_value=True,
         )
         self.set_keys(
@@ -142,13 +145,19 @@ class MADDPGLoss(DDPGLoss):
             value = td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)
         loss = self._weighted_mean(-value, self._weights(tensordict))
         metadata = {}
-        if self.logit_penalty and self.logits_key is not None and self.logits_key in td_copy.keys(True):
+        if (
+            self.logit_penalty
+            and self.logits_key is not None
+            and self.logits_key in td_copy.keys(True)
+        ):
             penalty = td_copy.get(self.logits_key).pow(2).mean()
             loss = loss + self.logit_penalty * penalty
             metadata["logit_penalty"] = penalty.detach()
         return loss, metadata
 
-    def _per_agent_value(self, td_copy: TensorDictBase, buffer_action: torch.Tensor) -> torch.Tensor:
+    def _per_agent_value(
+        self, td_copy: TensorDictBase, buffer_action: torch.Tensor
+    ) -> torch.Tensor:
         """``Q_i(o, a_1, .., pi_i(o_i), .., a_n)`` for every ``i`` in one batched pass."""
         n = self.n_agents
         policy_action = td_copy.get(self.action_key)  # [B, n, A]

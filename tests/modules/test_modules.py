@@ -35,9 +35,13 @@ class TestActor:
     @pytest.mark.parametrize("share_params", [False, True])
     def test_discrete_actor_explores_and_is_deterministic_in_eval(self, n_agents, share_params):
         env = AGVEnv(num_envs=16, n_agents=n_agents, seed=0)
-        actor, explore = make_actor(env.full_action_spec, n_agents=n_agents,
-                                    observation_dim=env.obs_dim, continuous=False,
-                                    share_params=share_params)
+        actor, explore = make_actor(
+            env.full_action_spec,
+            n_agents=n_agents,
+            observation_dim=env.obs_dim,
+            continuous=False,
+            share_params=share_params,
+        )
         td = env.reset()
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             a1 = actor(td.clone())["agents", "action"]
@@ -53,8 +57,13 @@ class TestActor:
 
     def test_continuous_actor_respects_bounds(self):
         env = AGVEnv(num_envs=16, n_agents=2, continuous_actions=True, seed=0)
-        actor, explore = make_actor(env.full_action_spec, n_agents=2,
-                                    observation_dim=env.obs_dim, continuous=True, noise_sigma=0.5)
+        actor, explore = make_actor(
+            env.full_action_spec,
+            n_agents=2,
+            observation_dim=env.obs_dim,
+            continuous=True,
+            noise_sigma=0.5,
+        )
         td = explore(env.reset())
         spec = env.full_action_spec["agents", "action"]
         assert spec.is_in(td["agents", "action"])

@@ -9,12 +9,21 @@ from agv_torchrl.objectives import MADDPGLoss, add_agent_done
 def _setup(n_agents=2, centralised=True, actor_update="per_agent", num_envs=8):
     torch.manual_seed(0)
     env = AGVEnv(num_envs=num_envs, n_agents=n_agents, seed=0)
-    actor, _ = make_actor(env.full_action_spec, n_agents=n_agents, observation_dim=env.obs_dim,
-                          continuous=False)
-    critic = make_critic(n_agents=n_agents, observation_dim=env.obs_dim, action_dim=10,
-                         centralised=centralised)
-    loss = MADDPGLoss(actor, critic, n_agents=n_agents, gamma=0.95, actor_update=actor_update,
-                      centralised=centralised, logit_penalty=1e-3)
+    actor, _ = make_actor(
+        env.full_action_spec, n_agents=n_agents, observation_dim=env.obs_dim, continuous=False
+    )
+    critic = make_critic(
+        n_agents=n_agents, observation_dim=env.obs_dim, action_dim=10, centralised=centralised
+    )
+    loss = MADDPGLoss(
+        actor,
+        critic,
+        n_agents=n_agents,
+        gamma=0.95,
+        actor_update=actor_update,
+        centralised=centralised,
+        logit_penalty=1e-3,
+    )
     data = add_agent_done(env.rollout(4, actor).reshape(-1))
     return loss, data
 
@@ -38,7 +47,8 @@ class TestMADDPGLoss:
         torch.manual_seed(5)
         with torch.no_grad(), loss.value_network_params.to_module(loss.value_network):
             target = loss.value_estimator.value_estimate(
-                data.clone(), target_params=loss._cached_target_params).squeeze(-1)
+                data.clone(), target_params=loss._cached_target_params
+            ).squeeze(-1)
             pred = loss.value_network(data.clone())["agents", "state_action_value"].squeeze(-1)
         assert torch.allclose(data["agents", "td_error"], (pred - target).abs(), atol=1e-5)
 
@@ -75,11 +85,14 @@ class TestMADDPGLoss:
         # per_agent: AGV 0's loss reads AGV 1's buffered action; joint: it never does
         assert (not torch.allclose(original, other)) == (actor_update == "per_agent")
 
-    @pytest.mark.parametrize("kwargs,match", [
-        ({"actor_update": "both"}, "actor_update"),
-        ({"gamma": 1.5}, "gamma"),
-        ({"logit_penalty": -1.0}, "logit_penalty"),
-    ])
+    @pytest.mark.parametrize(
+        "kwargs,match",
+        [
+            ({"actor_update": "both"}, "actor_update"),
+            ({"gamma": 1.5}, "gamma"),
+            ({"logit_penalty": -1.0}, "logit_penalty"),
+        ],
+    )
     def test_bad_arguments(self, kwargs, match):
         loss, _ = _setup()
         base = {"n_agents": 2, "gamma": 0.95, **kwargs}
@@ -94,12 +107,15 @@ class TestActorGradient:
         # gradient, so the loss must sample the relaxed action instead
         torch.manual_seed(0)
         env = AGVEnv(num_envs=8, n_agents=2, seed=0)
-        actor, _ = make_actor(env.full_action_spec, n_agents=2, observation_dim=env.obs_dim,
-                              continuous=False)
-        critic = make_critic(n_agents=2, observation_dim=env.obs_dim, action_dim=10,
-                             centralised=centralised)
-        loss = MADDPGLoss(actor, critic, n_agents=2, gamma=0.95, logit_penalty=0.0,
-                          centralised=centralised)
+        actor, _ = make_actor(
+            env.full_action_spec, n_agents=2, observation_dim=env.obs_dim, continuous=False
+        )
+        critic = make_critic(
+            n_agents=2, observation_dim=env.obs_dim, action_dim=10, centralised=centralised
+        )
+        loss = MADDPGLoss(
+            actor, critic, n_agents=2, gamma=0.95, logit_penalty=0.0, centralised=centralised
+        )
         data = add_agent_done(env.rollout(4, actor).reshape(-1))
         value = loss.loss_actor(data)[0]
         assert value.requires_grad

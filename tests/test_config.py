@@ -1,0 +1,151 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from agv_torchrl.config import Config, config_from_dict
+from agv_torchrl.train import config_dir, to_config
+
+CONF = Path(config_dir())
+GROUPS = {
+    g: sorted(p.stem for p in (CONF / g).glob("*.yaml"))
+    for g in ("env", "algo", "buffer", "logger")
+}
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+class TestPresets:
+    @pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts])
+    def test_every_preset_composes_and_validates(self, group, option):
+        cfg = to_config(_compose(f"{group}={option}"))
+        assert isinstance(cfg, Config)
+        preset = OmegaConf.load(CONF / group / f"{option}.yaml")
+        node = getattr(cfg, group)
+        for key, value in preset.items():
+            if key != "defaults":
+                assert getattr(node, key) == value, (group, option, key)
+
+    @pytest.mark.parametrize(
+        "algo,sampler,reduction,centralised",
+        [
+            ("ddpg", "uniform", "max", False),
+            ("ddpg_per", "rank", "agent0", False),
+            ("maddpg", "uniform", "max", True),
+            ("maddpg_per", "rank", "max", True),
+        ],
+    )
+    def test_each_algo_picks_its_buffer(self, algo, sampler, reduction, centralised):
+        cfg = to_config(_compose(f"algo={algo}"))
+        assert (cfg.buffer.sampler, cfg.buffer.reduction) == (sampler, reduction)
+        assert cfg.algo.centralised is centralised and cfg.algo.name == algo
+
+    def test_command_line_buffer_wins_over_the_algo_default(self):
+        assert to_config(_compose("algo=maddpg_per", "buffer=proportional")).buffer.sampler == (
+            "proportional"
+        )
+
+    @pytest.mark.parametrize(
+        "experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
+    )
+    def test_experiments_compose(self, experiment):
+        assert isinstance(to_config(_compose(f"+experiment={experiment}")), Config)
+
+    def test_defaults_are_dual_maddpg_per(self):
+        cfg = to_config(_compose())
+        assert cfg.env.n_agents == 2 and cfg.algo.name == "maddpg_per"
+        assert (cfg.algo.lr_actor, cfg.train.batch_size, cfg.buffer.capacity, cfg.algo.gamma) == (
+            0.01,
+            1024,
+            1_000_000,
+            0.95,
+        )
+        assert cfg.train.start_after == 1024 * 25
+
+    def test_round_trip_through_a_dict(self):
+        cfg = to_config(_compose("algo=ddpg", "env=single_agv"))
+        assert config_from_dict(cfg.to_dict()) == cfg
+
+
+class TestValidation:
+    @pytest.mark.parametrize(
+        "override,message",
+        [
+            ("env.n_agents=0", "env.n_agents=0"),
+            ("algo.lr_actor=-1", "algo.lr_actor=-1"),
+            ("buffer.offset=2", "buffer.offset=2"),
+            ("env.kinematics=tank", "env.kinematics='tank'"),
+            ("train.episodes=101", "train.episodes=101"),
+            ("buffer=proportional", "agent0"),
+            ("logger.backend=mlflow", "logger.backend='mlflow'"),
+            ("device=tpu", "device='tpu'"),
+        ],
+    )
+    def test_bad_values_fail_before_any_work(self, override, message):
+        extra = (
+            ["algo=ddpg_per", "buffer.sampler=proportional"]
+            if override == "buffer=proportional"
+            else [override]
+        )
+        with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+            to_config(_compose(*extra))
+
+    def test_unknown_algo_lists_the_options(self):
+        from hydra.errors import MissingConfigException
+
+        with pytest.raises(MissingConfigException, match="algo/nope"):
+            _compose("algo=nope")
+
+
+def _run(args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "agv_torchrl.train", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+TINY = [
+    "train.episodes=8",
+    "train.num_envs=4",
+    "train.batch_size=32",
+    "train.learning_starts=64",
+    "train.update_every=20",
+    "eval.episodes=4",
+    "eval.interval=0",
+    "buffer.capacity=1000",
+    "train.progress=false",
+]
+
+
+class TestCommandLine:
+    def test_single_run_writes_metrics_curves_and_checkpoint(self, tmp_path):
+        out = _run([*TINY, f"hydra.run.dir={tmp_path}/run"], cwd=tmp_path)
+        assert out.returncode == 0, out.stderr[-2000:]
+        run = tmp_path / "run"
+        for name in ("metrics.csv", "curves.png", "checkpoints/last.pt", ".hydra/config.yaml"):
+            assert (run / name).exists(), name
+        assert "metrics.csv" in out.stderr + out.stdout
+
+    def test_validation_error_exits_nonzero_with_the_value(self, tmp_path):
+        out = _run(["env.n_agents=0", f"hydra.run.dir={tmp_path}/bad"], cwd=tmp_path)
+        assert out.returncode != 0 and "env.n_agents=0" in out.stderr
+
+    @pytest.mark.parametrize("launcher", ["basic", "joblib"])
+    def test_multirun_of_two_jobs(self, tmp_path, launcher):
+        extra = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"] if launcher == "joblib" else []
+        out = _run(
+            ["-m", "algo=ddpg,maddpg", *TINY, *extra, f"hydra.sweep.dir={tmp_path}/sweep"],
+            cwd=tmp_path,
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        runs = sorted(p.parent for p in (tmp_path / "sweep").rglob("metrics.csv"))
+        assert [p.parent.name for p in runs] == ["ddpg", "maddpg"]
