@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import platform
 import statistics
 import time
@@ -191,6 +192,7 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
             lambda: [_BufferBench(n, f(), capacity, batch, seed) for n, f in factories.items()],
         ),
     )
+    load_before = os.getloadavg()[0]
     for title, sample_desc, extend_desc, make in levels:
         benches = make()
         for op, desc in (("sample_update", sample_desc), ("extend", extend_desc)):
@@ -216,6 +218,11 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
                     "",
                 ]
         del benches
+    lines.append(
+        f"Load average (1 min) at the start and end of the run: {load_before:.1f} and "
+        f"{os.getloadavg()[0]:.1f} (other jobs share the 2 cores; the interleaved rounds "
+        "expose all samplers to it alike)."
+    )
     return "\n".join(lines) + "\n"
 
 

@@ -699,10 +699,11 @@ class RankPrioritizedSampler(PrioritizedSampler):
         if len(self._recent):
             # valid entries above each new stale one, before it turns stale
             valid_above = pos - _count_below(self._stale, pos) if len(self._stale) else pos
-            # a recent entry loses one "above" for each new stale entry ranked above it
+            # a recent entry loses one "above" per new stale entry ranked above it:
+            # entries first[i - 1] <= j < first[i] lose i (a step function)
             first = np.searchsorted(self._above, valid_above, side="right")
-            counts = np.bincount(first, minlength=len(self._recent) + 1)[:-1]
-            self._above -= np.cumsum(counts, out=counts)
+            steps = np.diff(first, prepend=0, append=len(self._recent))
+            self._above -= np.repeat(np.arange(len(first) + 1, dtype=_POS), steps)
         self._stale = _splice(self._stale, None, pos)
 
     def _fold(self) -> None:
