@@ -134,7 +134,7 @@ def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPo
         >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
         >>> from agv_torchrl.trainer import Trainer
         >>> cfg = Config(train=TrainConfig(episodes=4, num_envs=4, progress=False),
-        ...              eval=EvalConfig(interval=0, episodes=4))
+        ...              eval=EvalConfig(interval=0, episodes=4, final_episodes=0))
         >>> cfg.logger.backend = "none"
         >>> run = tempfile.mkdtemp()
         >>> _ = Trainer(cfg, run).train()

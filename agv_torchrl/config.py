@@ -177,17 +177,28 @@ class TrainConfig:
 
 @dataclass
 class EvalConfig:
-    """Periodic deterministic evaluation on held-out seeds."""
+    """Deterministic evaluation on held-out seeds: periodic, and once more at the end.
+
+    The final one (``final_episodes`` worlds seeded by ``final_seed``) is what
+    ``agv-eval`` does; it writes ``eval.json`` and ``eval.gif`` into the run.
+    """
 
     interval: int = 1000
     episodes: int = 200
     seed: int = 1_000_003
+    final_episodes: int = 1000
+    final_seed: int = 2_000_003
 
     def __post_init__(self) -> None:
         if self.interval < 0 or self.episodes < 1:
             raise ValueError(
                 f"eval.interval={self.interval!r}, eval.episodes={self.episodes!r}: expected "
                 "interval >= 0 (0: only at the end) and episodes >= 1"
+            )
+        if self.final_episodes < 0:
+            raise ValueError(
+                f"eval.final_episodes={self.final_episodes!r}: expected >= 0 (0: no final "
+                "evaluation)"
             )
 
 

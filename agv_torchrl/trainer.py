@@ -128,7 +128,7 @@ class Trainer:
         >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
         >>> cfg = Config(train=TrainConfig(episodes=8, num_envs=4, batch_size=32,
         ...                                learning_starts=64, progress=False),
-        ...              eval=EvalConfig(interval=0, episodes=4))
+        ...              eval=EvalConfig(interval=0, episodes=4, final_episodes=0))
         >>> cfg.logger.backend = "none"
         >>> summary = Trainer(cfg, tempfile.mkdtemp()).train()
         >>> summary["episode"], summary["updates"] > 0
@@ -377,10 +377,20 @@ class Trainer:
         return {**row, **self.counters, "run_dir": str(self.run_dir)}
 
     def _finish(self) -> None:
+        from agv_torchrl.evaluate import evaluate_checkpoint
         from agv_torchrl.plotting import plot_training_curves
 
         if self.metrics_path.exists():
             plot_training_curves(self.metrics_path, self.run_dir / "curves.png")
+        last = self.checkpoint_dir / "last.pt"
+        if self.cfg.eval.final_episodes and last.exists() and self._stop_signal is None:
+            evaluate_checkpoint(
+                last,
+                episodes=self.cfg.eval.final_episodes,
+                seed=self.cfg.eval.final_seed,
+                gif_episodes=3,
+                out_dir=self.run_dir,
+            )
 
     def save(self, name: str) -> Path:
         """Writes ``checkpoints/<name>.pt`` and ``checkpoints/last.pt`` (with the buffer)."""

@@ -120,7 +120,7 @@ TINY = [
     "train.learning_starts=64",
     "train.update_every=20",
     "eval.episodes=4",
-    "eval.interval=0",
+    "eval.interval=0", "eval.final_episodes=8",
     "buffer.capacity=1000",
     "train.progress=false",
 ]

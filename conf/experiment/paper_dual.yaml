@@ -1,0 +1,15 @@
+# @package _global_
+# The paper's two-AGV setup (Tables 3-4, Figure 3): N=2, 30000 episodes.
+#   agv-train -m +experiment=paper_dual algo=ddpg,ddpg_per,maddpg,maddpg_per seed=0,1,2,3,4
+defaults:
+  - override /env: dual_agv
+train:
+  episodes: 30000
+eval:
+  interval: 1000
+  episodes: 200
+checkpoint:
+  interval: 10000
+hydra:
+  sweep:
+    dir: multirun/paper_dual/${now:%Y-%m-%d_%H-%M-%S}

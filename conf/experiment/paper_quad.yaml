@@ -1,0 +1,15 @@
+# @package _global_
+# Beyond the paper: four AGVs and three static obstacles, 30000 episodes.
+#   agv-train -m +experiment=paper_quad algo=ddpg,ddpg_per,maddpg,maddpg_per seed=0,1,2,3,4
+defaults:
+  - override /env: quad_agv
+train:
+  episodes: 30000
+eval:
+  interval: 1000
+  episodes: 200
+checkpoint:
+  interval: 10000
+hydra:
+  sweep:
+    dir: multirun/paper_quad/${now:%Y-%m-%d_%H-%M-%S}

@@ -1,0 +1,97 @@
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from agv_torchrl.report import convergence, main, mean_ci, moving_average, write_report
+from agv_torchrl.trainer import Trainer
+
+
+class TestConvergenceRule:
+    def test_step_curve_converges_at_the_step(self):
+        ep = list(range(50, 5050, 50))
+        reward = [0.0 if e < 2000 else 10.0 for e in ep]
+        episode, value = convergence(ep, reward, window=50, band=0.05, final_fraction=0.2)
+        assert episode == 2000 and value == 10.0
+
+    def test_noisy_exponential_converges_where_it_enters_the_band(self):
+        rng = np.random.default_rng(0)
+        ep = np.arange(100, 30_100, 100)
+        clean = 100 * (1 - np.exp(-ep / 4000))
+        episode, value = convergence(
+            list(ep),
+            list(clean + rng.normal(0, 1, ep.size)),
+            window=1000,
+            band=0.05,
+            final_fraction=0.2,
+        )
+        # the clean curve is within 5 of its plateau (~99.9) from about episode 12000 on
+        assert 9000 <= episode <= 16000
+        assert 95 < value < 101
+
+    def test_flat_curve_converges_at_once(self):
+        assert (
+            convergence([1, 2, 3], [5.0, 5.0, 5.0], window=1, band=0.1, final_fraction=0.5)[0] == 1
+        )
+
+    def test_bad_arguments(self):
+        with pytest.raises(ValueError, match="band"):
+            convergence([1, 2], [1.0, 2.0], window=1, band=0.0, final_fraction=0.5)
+
+    def test_helpers(self):
+        assert np.allclose(moving_average(np.array([1.0, 3.0, 5.0]), 2), [1.0, 2.0, 4.0])
+        m, h = mean_ci([1.0])
+        assert m == 1.0 and math.isnan(h)
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, tiny_config):
+    """A tiny sweep: 2 algorithms x 2 seeds on 1 AGV, plus a crashed run."""
+    from omegaconf import OmegaConf
+
+    root = tmp_path_factory.mktemp("sweep")
+    for algo, centralised, sampler in (("ddpg", False, "uniform"), ("maddpg_per", True, "rank")):
+        for seed in (0, 1):
+            cfg = tiny_config(
+                algo={"name": algo, "centralised": centralised},
+                buffer={"sampler": sampler},
+                env={"n_agents": 1},
+                train={"episodes": 12},
+            )
+            cfg.seed = seed
+            run = root / "single_agv" / algo / f"seed{seed}"
+            (run / ".hydra").mkdir(parents=True)
+            OmegaConf.save(OmegaConf.structured(cfg), run / ".hydra" / "config.yaml")
+            Trainer(cfg, run).train()
+    crashed = root / "single_agv" / "maddpg" / "seed0"
+    (crashed / ".hydra").mkdir(parents=True)
+    cfg = tiny_config(algo={"name": "maddpg"})
+    OmegaConf.save(OmegaConf.structured(cfg), crashed / ".hydra" / "config.yaml")
+    return root
+
+
+class TestReport:
+    def test_tables_figures_and_missing_runs(self, sweep):
+        report = write_report(sweep, window=4, band=0.1, final_fraction=0.3)
+        text = report.read_text()
+        assert "Table 3" in text and "Table 4" in text
+        assert "maddpg/seed0" in text and "no metrics.csv" in text  # the crashed run is listed
+        rows3 = list(csv.DictReader((sweep / "table3.csv").open()))
+        assert {(r["algo"], r["seeds"]) for r in rows3} == {("ddpg", "2"), ("maddpg_per", "2")}
+        assert float(next(r for r in rows3 if r["algo"] == "ddpg")["paper_reward"]) == 151.52
+        rows4 = list(csv.DictReader((sweep / "table4.csv").open()))
+        evals = [
+            json.loads(p.read_text())["coverage"]
+            for p in (sweep / "single_agv" / "ddpg").rglob("eval.json")
+        ]
+        ddpg = next(r for r in rows4 if r["algo"] == "ddpg")
+        assert float(ddpg["coverage_final"]) == pytest.approx(sum(evals) / len(evals))
+        assert (sweep / "figure_1agv.png").stat().st_size > 0
+
+    def test_cli_refuses_an_empty_folder(self, tmp_path, capsys):
+        with pytest.raises(SystemExit) as exit_info:
+            main([str(tmp_path)])
+        assert exit_info.value.code == 2
+        assert "no runs" in capsys.readouterr().err
