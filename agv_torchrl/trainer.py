@@ -10,10 +10,12 @@ the learner does one update per ``train.update_every`` collected transitions.
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import signal
 import time
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -170,6 +172,9 @@ class Trainer:
             device=cfg.device,
         )
         self.counters = {"episode": 0, "frames": 0, "updates": 0, "pending": 0, "batches": 0}
+        #: wall seconds spent collecting, sampling, learning (priority updates included)
+        #: and evaluating; written to ``timings.json`` at the end
+        self.timings: dict[str, float] = {}
         self._stop_signal: int | None = None
         self.frames_per_batch = cfg.train.num_envs * self.env.max_steps
         # ground truth, obstacle positions and collector ids stay out of the buffer
@@ -235,7 +240,12 @@ class Trainer:
     # -------------------------------------------------------------- the loop
     def _update(self) -> dict[str, float]:
         algo = self.cfg.algo
-        batch = self.buffer.sample()
+        with self._timed("sample"):
+            batch = self.buffer.sample()
+        with self._timed("learn"):
+            return self._learn(batch, algo)
+
+    def _learn(self, batch: TensorDictBase, algo) -> dict[str, float]:
         losses = self.loss(batch)
         for name in ("loss_value", "loss_actor"):
             if not torch.isfinite(losses[name]):
@@ -254,15 +264,25 @@ class Trainer:
             optim.step()
         self.target_updater.step()
         # per-AGV |delta| [batch, n_agents], reduced over AGVs by buffer.reduction
-        if self.cfg.buffer.sampler == "rank":  # it reduces itself (agent0 included)
-            self.buffer.update_priority(batch.get("index"), batch.get(("agents", "td_error")))
-        elif self.cfg.buffer.sampler == "proportional":
-            self.buffer.update_tensordict_priority(batch)
+        with self._timed("priority"):
+            if self.cfg.buffer.sampler == "rank":  # it reduces itself (agent0 included)
+                self.buffer.update_priority(batch.get("index"), batch.get(("agents", "td_error")))
+            elif self.cfg.buffer.sampler == "proportional":
+                self.buffer.update_tensordict_priority(batch)
         self.counters["updates"] += 1
         return {
             "loss_actor": losses["loss_actor"].item(),
             "loss_value": losses["loss_value"].item(),
         }
+
+    @contextmanager
+    def _timed(self, name: str):
+        """Adds the wall time of the block to ``self.timings[name]`` (seconds)."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
 
     def _anneal_beta(self) -> None:
         sampler = self.buffer.sampler
@@ -336,8 +356,11 @@ class Trainer:
         )
         row: dict = {}
         start, start_frames = time.perf_counter(), self.counters["frames"]
+        batches = iter(self.collector)
         try:
-            for data in self.collector:
+            while True:
+                with self._timed("collect"):
+                    data = next(batches)
                 if self.counters["episode"] >= cfg.train.episodes:
                     break
                 before = self.counters["episode"]
@@ -346,7 +369,8 @@ class Trainer:
                 row["fps"] = (self.counters["frames"] - start_frames) / max(elapsed, 1e-9)
                 last = self.counters["episode"] >= cfg.train.episodes
                 if last or self._crossed(cfg.eval.interval, before):
-                    ev = self.evaluate()
+                    with self._timed("evaluate"):
+                        ev = self.evaluate()
                     row.update(
                         eval_reward=ev["reward"],
                         eval_coverage=ev["coverage"],
@@ -373,8 +397,10 @@ class Trainer:
             self.collector.shutdown()
             for s, handler in previous.items():
                 signal.signal(s, handler)
+        self.timings["total"] = time.perf_counter() - start
+        (self.run_dir / "timings.json").write_text(json.dumps(self.timings, indent=2))
         self._finish()
-        return {**row, **self.counters, "run_dir": str(self.run_dir)}
+        return {**row, **self.counters, "timings": dict(self.timings), "run_dir": str(self.run_dir)}
 
     def _finish(self) -> None:
         from agv_torchrl.evaluate import evaluate_checkpoint

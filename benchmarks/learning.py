@@ -1,0 +1,117 @@
+"""Learning benchmark: train with the defaults, evaluate on 1000 held-out episodes.
+
+Each run is exactly ``agv-train +experiment=paper_<setup> algo=<algo> seed=<seed>``
+(same config, composed by Hydra), then the final held-out evaluation
+(``eval.final_episodes`` = 1000 worlds seeded by ``eval.final_seed``, disjoint
+from training). The scripted controller is evaluated on the same held-out worlds.
+Results are appended to ``benchmarks/learning_results.jsonl``.
+
+    python benchmarks/learning.py --setup single --algos maddpg_per maddpg --seeds 0
+    python benchmarks/learning.py --setup dual --algos maddpg_per --seeds 0 --episodes 30000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from datetime import date
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_dir
+
+from agv_torchrl.baselines import PotentialFieldPolicy
+from agv_torchrl.envs.metrics import summarize
+from agv_torchrl.plotting import read_metrics
+from agv_torchrl.report import convergence
+from agv_torchrl.train import config_dir, to_config
+from agv_torchrl.trainer import Trainer, evaluate_policy, make_env
+
+HERE = Path(__file__).resolve().parent
+
+
+def scripted(cfg) -> dict:
+    env = make_env(cfg, num_envs=1000, seed=cfg.eval.final_seed, terminate_on_completion=False)
+    metrics = evaluate_policy(
+        PotentialFieldPolicy(env), env, episodes=cfg.eval.final_episodes, seed=cfg.eval.final_seed
+    )
+    return summarize(metrics)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--setup", choices=("single", "dual", "quad"), default="single")
+    parser.add_argument("--algos", nargs="+", default=["maddpg_per", "maddpg", "ddpg_per", "ddpg"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--episodes", type=int, default=None, help="override train.episodes")
+    parser.add_argument("--out", default=str(HERE / "runs"), help="run directories go here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    results = HERE / "learning_results.jsonl"
+    for algo in args.algos:
+        for seed in args.seeds:
+            overrides = [
+                f"+experiment=paper_{args.setup}",
+                f"algo={algo}",
+                f"seed={seed}",
+                "train.progress=false",
+            ]
+            if args.episodes:
+                overrides.append(f"train.episodes={args.episodes}")
+            with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+                cfg = to_config(compose(config_name="config", overrides=overrides))
+            run_dir = Path(args.out) / f"{args.setup}_{algo}_seed{seed}"
+            start = time.perf_counter()
+            summary = Trainer(cfg, run_dir).train()
+            wall = time.perf_counter() - start
+            final = json.loads((run_dir / "eval.json").read_text())
+            cols = read_metrics(run_dir / "metrics.csv")
+            conv_episode, conv_reward = convergence(
+                cols["episode"], cols["reward"], window=500, band=0.05, final_fraction=0.2
+            )
+            record = {
+                "date": str(date.today()),
+                "machine": f"{platform.machine()}, "
+                f"{torch.get_num_threads()} torch thread(s), torch {torch.__version__}",
+                "command": "python benchmarks/learning.py "
+                + " ".join(
+                    [f"--setup {args.setup}", f"--algos {algo}", f"--seeds {seed}"]
+                    + ([f"--episodes {args.episodes}"] if args.episodes else [])
+                ),
+                "setup": args.setup,
+                "algo": algo,
+                "seed": seed,
+                "episodes": summary["episode"],
+                "updates": summary["updates"],
+                "wall_s": wall,
+                "fps": summary["frames"] / summary["timings"]["total"],
+                "timings": summary["timings"],
+                "converged_episode": conv_episode,
+                "converged_reward": conv_reward,
+                "eval": {
+                    k: final[k]
+                    for k in (
+                        "coverage",
+                        "coverage_ci95",
+                        "collision_rate",
+                        "collision_rate_ci95",
+                        "reward",
+                        "reward_ci95",
+                        "episodes",
+                    )
+                },
+                "scripted": {
+                    k: v
+                    for k, v in scripted(cfg).items()
+                    if k.split("_ci95")[0] in ("coverage", "collision_rate", "reward")
+                },
+            }
+            with results.open("a") as f:
+                f.write(json.dumps(record) + "\n")
+            print(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
