@@ -164,7 +164,7 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
         "Command: `python benchmarks/replay_sampler.py --write"
         + (
             ""
-            if (capacity, batch, rounds, per_round) == (1_000_000, 1024, 8, 50)
+            if (capacity, batch, rounds, per_round) == (1_000_000, 1024, 12, 50)
             else f" --capacity {capacity} --batch {batch} --rounds {rounds} --per-round {per_round}"
         )
         + "`",
@@ -218,6 +218,16 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
                     "",
                 ]
         del benches
+    lines += [
+        "Notes: the rank sampler's ranks are exact at every sample (the tests compare its "
+        "structure with a from-scratch sort after every update). Its cost is pure numpy: "
+        "about a hundred array operations per update, the search of the 1024 new keys in "
+        "the sorted array of 1e6, and the O(N) fold, every ~16 updates (a few ms, slower "
+        "when other jobs compete for memory bandwidth: the gap between its mean and "
+        "median). `extend` pays two searches per overwritten slot (its old and its new "
+        "position), where the sum tree writes one leaf path.",
+        "",
+    ]
     lines.append(
         f"Load average (1 min) at the start and end of the run: {load_before:.1f} and "
         f"{os.getloadavg()[0]:.1f} (other jobs share the 2 cores; the interleaved rounds "
@@ -230,7 +240,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--capacity", type=int, default=1_000_000)
     parser.add_argument("--batch", type=int, default=1024)
-    parser.add_argument("--rounds", type=int, default=8)
+    parser.add_argument("--rounds", type=int, default=12)
     parser.add_argument("--per-round", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--write", action="store_true", help=f"write {RESULTS.name}")
