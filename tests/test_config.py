@@ -120,7 +120,8 @@ TINY = [
     "train.learning_starts=64",
     "train.update_every=20",
     "eval.episodes=4",
-    "eval.interval=0", "eval.final_episodes=8",
+    "eval.interval=0",
+    "eval.final_episodes=8",
     "buffer.capacity=1000",
     "train.progress=false",
 ]
@@ -149,3 +150,35 @@ class TestCommandLine:
         assert out.returncode == 0, out.stderr[-2000:]
         runs = sorted(p.parent for p in (tmp_path / "sweep").rglob("metrics.csv"))
         assert [p.parent.name for p in runs] == ["ddpg", "maddpg"]
+
+
+class TestSignals:
+    def test_sigterm_checkpoints_and_stops(self, tmp_path):
+        import signal
+        import time
+
+        args = [a for a in TINY if not a.startswith("train.episodes")] + [
+            "train.episodes=4000",
+            f"hydra.run.dir={tmp_path}/run",
+        ]
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "agv_torchrl.train", *args],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        metrics = tmp_path / "run" / "metrics.csv"
+        deadline = time.time() + 120
+        while time.time() < deadline and not (
+            metrics.exists() and len(metrics.read_text().splitlines()) > 2
+        ):
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err[-2000:]
+        import torch
+
+        state = torch.load(tmp_path / "run" / "checkpoints" / "interrupted.pt", weights_only=False)
+        assert 0 < state["counters"]["episode"] < 4000
+        assert (tmp_path / "run" / "checkpoints" / "last_buffer").is_dir()
