@@ -36,7 +36,7 @@ def save_state(trainer: Trainer, name: str) -> Path:
         "counters": dict(trainer.counters),
         "torch_rng": torch.get_rng_state(),
         "env_rng": trainer.env.rng.get_state(),
-        "sampler_beta": getattr(trainer.buffer.sampler, "beta", None),
+        "buffer_rng": trainer.buffer_rng.get_state(),
     }
     path = directory / f"{name}.pt"
     _atomic_save(state, path)
@@ -89,13 +89,12 @@ def load_state(trainer: Trainer, path: str | Path) -> dict:
     trainer.optim_actor.load_state_dict(state["optim_actor"])
     trainer.optim_critic.load_state_dict(state["optim_critic"])
     trainer.counters.update(state["counters"])
+    trainer.buffer_rng.set_state(state["buffer_rng"])
     buffer_dir = state["path"].parent / "last_buffer"
     if buffer_dir.is_dir():
         trainer.buffer.loads(buffer_dir)
     else:
         log.warning("no replay buffer next to %s: resuming with an empty buffer", state["path"])
-    if state.get("sampler_beta") is not None:
-        trainer.buffer.sampler.beta = state["sampler_beta"]
     return state
 
 

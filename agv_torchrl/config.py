@@ -124,6 +124,8 @@ class BufferConfig:
     offset: float = 0.442
     eps: float = 1e-6
     reduction: str = "max"
+    beta_end: float = 1.0
+    beta_anneal_episodes: int = 0
 
     def __post_init__(self) -> None:
         _choice("buffer.sampler", self.sampler, SAMPLERS)
@@ -141,6 +143,26 @@ class BufferConfig:
             )
         if not 0 <= self.offset <= 1:
             raise ValueError(f"buffer.offset={self.offset!r}: expected a value in [0, 1]")
+        if self.beta_anneal_episodes < 0 or self.beta_end < 0:
+            raise ValueError(
+                f"buffer.beta_anneal_episodes={self.beta_anneal_episodes!r}, buffer.beta_end="
+                f"{self.beta_end!r}: expected values >= 0 (0 episodes: constant beta)"
+            )
+
+    def beta_at(self, episode: int) -> float:
+        """Importance exponent after ``episode`` episodes: linear from ``beta`` to ``beta_end``.
+
+        The schedule depends on the episode count only (not on the budget), so a
+        resumed run anneals exactly as an uninterrupted one.
+
+        Examples:
+            >>> BufferConfig(beta=0.4, beta_end=1.0, beta_anneal_episodes=100).beta_at(50)
+            0.7
+        """
+        if not self.beta_anneal_episodes:
+            return self.beta
+        progress = min(episode / self.beta_anneal_episodes, 1.0)
+        return self.beta + (self.beta_end - self.beta) * progress
 
 
 @dataclass

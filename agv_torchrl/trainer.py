@@ -160,6 +160,7 @@ class Trainer:
         self.optim_critic = torch.optim.Adam(
             list(self.loss.value_network_params.values(True, True)), lr=cfg.algo.lr_critic
         )
+        self.buffer_rng = torch.Generator().manual_seed(cfg.seed)
         self.buffer = make_replay_buffer(
             cfg.buffer.sampler,
             capacity=cfg.buffer.capacity,
@@ -170,6 +171,7 @@ class Trainer:
             eps=cfg.buffer.eps,
             reduction=cfg.buffer.reduction,
             device=cfg.device,
+            generator=self.buffer_rng,
         )
         self.counters = {"episode": 0, "frames": 0, "updates": 0, "pending": 0, "batches": 0}
         #: wall seconds spent collecting, sampling, learning (priority updates included)
@@ -285,12 +287,8 @@ class Trainer:
             self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
 
     def _anneal_beta(self) -> None:
-        sampler = self.buffer.sampler
-        if self.cfg.buffer.sampler == "uniform":
-            return
-        progress = self.counters["episode"] / self.cfg.train.episodes
-        beta0 = self.cfg.buffer.beta
-        sampler.beta = beta0 + (1.0 - beta0) * min(progress, 1.0)
+        if self.cfg.buffer.sampler != "uniform":
+            self.buffer.sampler.beta = self.cfg.buffer.beta_at(self.counters["episode"])
 
     def _process_batch(self, data: TensorDictBase) -> dict:
         data = add_agent_done(data.reshape(-1))

@@ -78,12 +78,14 @@ class TestTrainer:
             trained.policy(env.reset())["agents", "action"].sum(-1), torch.ones(3, 2)
         )
 
-    def test_resume_equals_an_uninterrupted_run(self, tiny_config, tmp_path):
-        full = Trainer(tiny_config(train={"episodes": 16}), tmp_path / "full")
+    @pytest.mark.parametrize("sampler", ["uniform", "rank", "proportional"])
+    def test_resume_equals_an_uninterrupted_run(self, tiny_config, tmp_path, sampler):
+        buffer = {"sampler": sampler, "beta_anneal_episodes": 12}
+        full = Trainer(tiny_config(train={"episodes": 16}, buffer=buffer), tmp_path / "full")
         full.train()
-        half = Trainer(tiny_config(train={"episodes": 8}), tmp_path / "half")
+        half = Trainer(tiny_config(train={"episodes": 8}, buffer=buffer), tmp_path / "half")
         half.train()
-        cfg = tiny_config(train={"episodes": 16})
+        cfg = tiny_config(train={"episodes": 16}, buffer=buffer)
         cfg.resume = str(tmp_path / "half" / "checkpoints" / "last.pt")
         resumed = Trainer(cfg, tmp_path / "half")
         assert resumed.counters["episode"] == 8

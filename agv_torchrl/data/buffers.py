@@ -27,6 +27,7 @@ def make_replay_buffer(
     reduction: str = "max",
     priority_key: NestedKey = ("agents", "td_error"),
     device: torch.device | str = "cpu",
+    generator: torch.Generator | None = None,
 ) -> TensorDictReplayBuffer:
     """A ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` with the chosen sampler.
 
@@ -44,6 +45,8 @@ def make_replay_buffer(
             alone: the paper's DDPG-per; rank sampler only).
         priority_key: where the loss writes the priorities.
         device: storage device.
+        generator: the sampler's random generator (``None``: torch's and numpy's
+            global ones; pass one to make sampling reproducible and checkpointable).
 
     Examples:
         >>> rb = make_replay_buffer("rank", capacity=100, batch_size=8)
@@ -78,4 +81,5 @@ def make_replay_buffer(
         sampler=chosen,
         batch_size=batch_size,
         priority_key=priority_key,
+        generator=generator,
     )
