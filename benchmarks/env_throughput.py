@@ -14,9 +14,14 @@ actions on one CPU thread (``torch.set_num_threads(1)``).
   actions and reset when done. Its cost grows linearly in the copies, so at most
   ``--mpe-max-copies`` copies are timed and their per-world rate is reported.
 
-Each cell is the best of ``--repeats`` timings of at least ``--min-time`` seconds.
-``--with-reset`` adds an AGVEnv/VMAS table on ``env.step_and_maybe_reset`` with
-25-step episodes (partial resets included), the path a collector takes.
+Each cell is the best of ``--repeats`` timings of at least ``--min-time`` seconds;
+within a row the envs take turns (one timing each per round), so that a busy
+machine slows them alike.
+``--with-reset`` times ``env.step_and_maybe_reset`` instead, with 25-step episodes
+(VMAS: ``max_steps=25``), the path a collector takes: partial resets included.
+Random AGVs often reach their targets early, so some AGVEnv world resets at almost
+every step; ``--lockstep`` (``terminate_on_completion=False``, as the trainer runs)
+makes every world end at step 25, all at once.
 
 Usage::
 
@@ -40,20 +45,34 @@ from agv_torchrl.envs import AGVEnv
 ENVS = ("agv", "vmas", "mpe2")
 
 
-def _time(run: Callable[[int], int], min_time: float, repeats: int) -> float:
-    """Best world-steps per second of ``run(steps) -> world_steps`` over ``repeats``."""
+def _calibrate(run: Callable[[int], int], min_time: float) -> int:
+    """Number of steps that ``run`` takes at least ``min_time`` seconds for."""
     run(3)  # warm-up
-    best = 0.0
-    for _ in range(repeats):
-        steps, start = 4, time.perf_counter()
-        done = run(steps)
+    steps = 4
+    while True:
+        start = time.perf_counter()
+        run(steps)
         elapsed = time.perf_counter() - start
-        while elapsed < min_time:  # grow until the timing is long enough
-            steps = max(steps * 2, int(steps * min_time / max(elapsed, 1e-9) * 1.2))
+        if elapsed >= min_time:
+            return steps
+        steps = max(steps * 2, int(steps * min_time / max(elapsed, 1e-9) * 1.2))
+
+
+def _time_interleaved(
+    runs: dict[str, Callable[[int], int]], min_time: float, repeats: int
+) -> dict[str, float]:
+    """Best world-steps per second of each ``run(steps) -> world_steps``.
+
+    The envs take turns, ``repeats`` rounds of one timing each, so that a busy
+    machine slows them alike and their ratio stays fair.
+    """
+    steps = {name: _calibrate(run, min_time) for name, run in runs.items()}
+    best = dict.fromkeys(runs, 0.0)
+    for _ in range(repeats):
+        for name, run in runs.items():
             start = time.perf_counter()
-            done = run(steps)
-            elapsed = time.perf_counter() - start
-        best = max(best, done / elapsed)
+            done = run(steps[name])
+            best[name] = max(best[name], done / (time.perf_counter() - start))
     return best
 
 
@@ -76,8 +95,10 @@ def torchrl_runner(env, *, with_reset: bool) -> Callable[[int], int]:
     return run
 
 
-def make_agv(num_envs: int, n_agents: int, max_steps: int = 25) -> AGVEnv:
-    return AGVEnv(num_envs=num_envs, n_agents=n_agents, max_steps=max_steps, seed=0)
+def make_agv(num_envs: int, n_agents: int, *, lockstep: bool = False) -> AGVEnv:
+    return AGVEnv(
+        num_envs=num_envs, n_agents=n_agents, terminate_on_completion=not lockstep, seed=0
+    )
 
 
 def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None):
@@ -126,6 +147,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--mpe-max-copies", type=int, default=64)
     parser.add_argument("--with-reset", action="store_true")
+    parser.add_argument(
+        "--lockstep", action="store_true", help="AGVEnv(terminate_on_completion=False)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -141,18 +165,21 @@ def main() -> None:
     notes = set()
     for n_agents in args.agents:
         for num_envs in args.sizes:
-            rate = {}
+            runs = {}
             for name in args.envs:
                 if name == "agv":
-                    run = torchrl_runner(make_agv(num_envs, n_agents), with_reset=args.with_reset)
+                    runs[name] = torchrl_runner(
+                        make_agv(num_envs, n_agents, lockstep=args.lockstep),
+                        with_reset=args.with_reset,
+                    )
                 elif name == "vmas":
                     env = make_vmas(num_envs, n_agents, 25 if args.with_reset else None)
-                    run = torchrl_runner(env, with_reset=args.with_reset)
+                    runs[name] = torchrl_runner(env, with_reset=args.with_reset)
                 else:
-                    run, copies = mpe2_runner(num_envs, n_agents, args.mpe_max_copies)
+                    runs[name], copies = mpe2_runner(num_envs, n_agents, args.mpe_max_copies)
                     if copies < num_envs:
                         notes.add(f"mpe2 at num_envs={num_envs}: {copies} copies timed")
-                rate[name] = _time(run, args.min_time, args.repeats)
+            rate = _time_interleaved(runs, args.min_time, args.repeats)
             cells = [f"{rate[e]:,.0f}" for e in args.envs]
             if "agv" in rate and "vmas" in rate:
                 cells.append(f"{rate['agv'] / rate['vmas']:.1f}x")

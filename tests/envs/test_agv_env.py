@@ -407,6 +407,23 @@ class TestEpisodeEnd:
         assert first["terminated"].all() and first["done"].all()
         assert not first["truncated"].any()
 
+    def test_without_terminate_on_completion_episodes_run_to_max_steps(self):
+        env = AGVEnv(
+            num_envs=4,
+            n_agents=1,
+            n_obstacles=0,
+            n_moving_obstacles=0,
+            seed=0,
+            terminate_on_completion=False,
+        )
+        env.reset()
+        place(env, pos=[[0.0, 0.0]], heading=0.0, target=[[0.12, 0.0]])
+        for t in range(1, env.max_steps + 1):
+            td = step(env, STRAIGHT)
+            assert td["agents", "info", "reached"].all()  # parked from the first step
+            assert not td["terminated"].any()
+            assert td["done"].all() == td["truncated"].all() == (t == env.max_steps)
+
     def test_no_termination_while_one_agv_is_on_its_way(self):
         env = AGVEnv(num_envs=4, n_agents=2, n_obstacles=0, n_moving_obstacles=0, seed=0)
         env.reset()
