@@ -398,6 +398,9 @@ class Trainer:
         self.timings["total"] = time.perf_counter() - start
         (self.run_dir / "timings.json").write_text(json.dumps(self.timings, indent=2))
         self._finish()
+        if self._stop_signal is not None:
+            # checkpointed: now let the signal do what it would have done (stop a sweep too)
+            signal.raise_signal(self._stop_signal)
         return {**row, **self.counters, "timings": dict(self.timings), "run_dir": str(self.run_dir)}
 
     def _finish(self) -> None:

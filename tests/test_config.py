@@ -171,12 +171,13 @@ class TestSignals:
         metrics = tmp_path / "run" / "metrics.csv"
         deadline = time.time() + 120
         while time.time() < deadline and not (
-            metrics.exists() and len(metrics.read_text().splitlines()) > 2
+            metrics.exists() and len(metrics.read_text().splitlines()) > 1
         ):
             time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)
-        assert proc.returncode == 0, err[-2000:]
+        # checkpointed first, then terminated by the signal as usual (a sweep stops too)
+        assert proc.returncode == -signal.SIGTERM, err[-2000:]
         import torch
 
         state = torch.load(tmp_path / "run" / "checkpoints" / "interrupted.pt", weights_only=False)
