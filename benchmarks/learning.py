@@ -8,6 +8,11 @@ Results are appended to ``benchmarks/learning_results.jsonl``.
 
     python benchmarks/learning.py --setup single --algos maddpg_per maddpg --seeds 0
     python benchmarks/learning.py --setup dual --algos maddpg_per --seeds 0 --episodes 30000
+    python benchmarks/learning.py --from-sweep multirun/paper_dual/<date>   # summarize a sweep
+
+``--from-sweep`` reads the runs of an ``agv-train -m +experiment=paper_<setup>`` sweep
+(their ``eval.json``, ``timings.json``, ``metrics.csv``) instead of training again:
+the same command, the same numbers.
 """
 
 from __future__ import annotations
@@ -40,6 +45,73 @@ def scripted(cfg) -> dict:
     return summarize(metrics)
 
 
+def record_of(run_dir: Path, cfg, *, setup: str, command: str, wall: float | None) -> dict:
+    """One result record from a finished run directory."""
+    final = json.loads((run_dir / "eval.json").read_text())
+    timings = json.loads((run_dir / "timings.json").read_text())
+    cols = read_metrics(run_dir / "metrics.csv")
+    conv_episode, conv_reward = convergence(
+        cols["episode"], cols["reward"], window=500, band=0.05, final_fraction=0.2
+    )
+    return {
+        "date": str(date.today()),
+        "machine": f"{platform.machine()}, 2 cores, torch {torch.__version__}",
+        "command": command,
+        "setup": setup,
+        "algo": cfg.algo.name,
+        "seed": cfg.seed,
+        "episodes": int(cols["episode"][-1]),
+        "updates": int(cols["updates"][-1]),
+        "wall_s": wall if wall is not None else timings["total"],
+        "fps": cols["frames"][-1] / timings["total"],
+        "timings": timings,
+        "converged_episode": conv_episode,
+        "converged_reward": conv_reward,
+        "eval": {
+            k: final[k]
+            for k in (
+                "coverage",
+                "coverage_ci95",
+                "collision_rate",
+                "collision_rate_ci95",
+                "reward",
+                "reward_ci95",
+                "episodes",
+            )
+        },
+        "scripted": {
+            k: v
+            for k, v in scripted(cfg).items()
+            if k.split("_ci95")[0] in ("coverage", "collision_rate", "reward")
+        },
+    }
+
+
+def from_sweep(sweep: Path, results: Path) -> None:
+    from omegaconf import OmegaConf
+
+    from agv_torchrl.config import config_from_dict
+
+    for cfg_path in sorted(sweep.rglob(".hydra/config.yaml")):
+        run_dir = cfg_path.parent.parent
+        if not (run_dir / "eval.json").is_file():
+            print(f"skipping {run_dir}: unfinished")
+            continue
+        cfg = config_from_dict(OmegaConf.to_container(OmegaConf.load(cfg_path), resolve=True))
+        setup = {1: "single", 2: "dual", 4: "quad"}.get(cfg.env.n_agents, str(cfg.env.n_agents))
+        rec = record_of(
+            run_dir,
+            cfg,
+            setup=setup,
+            wall=None,
+            command=f"agv-train -m +experiment=paper_{setup} algo={cfg.algo.name} "
+            f"seed={cfg.seed}; python benchmarks/learning.py --from-sweep {sweep}",
+        )
+        with results.open("a") as f:
+            f.write(json.dumps(rec) + "\n")
+        print(json.dumps({k: rec[k] for k in ("setup", "algo", "seed", "wall_s", "eval")}))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--setup", choices=("single", "dual", "quad"), default="single")
@@ -47,9 +119,13 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--episodes", type=int, default=None, help="override train.episodes")
     parser.add_argument("--out", default=str(HERE / "runs"), help="run directories go here")
+    parser.add_argument("--from-sweep", default=None, help="summarize this sweep instead")
     args = parser.parse_args()
     torch.set_num_threads(1)
     results = HERE / "learning_results.jsonl"
+    if args.from_sweep:
+        from_sweep(Path(args.from_sweep), results)
+        return
     for algo in args.algos:
         for seed in args.seeds:
             overrides = [
@@ -64,50 +140,13 @@ def main() -> None:
                 cfg = to_config(compose(config_name="config", overrides=overrides))
             run_dir = Path(args.out) / f"{args.setup}_{algo}_seed{seed}"
             start = time.perf_counter()
-            summary = Trainer(cfg, run_dir).train()
+            Trainer(cfg, run_dir).train()
             wall = time.perf_counter() - start
-            final = json.loads((run_dir / "eval.json").read_text())
-            cols = read_metrics(run_dir / "metrics.csv")
-            conv_episode, conv_reward = convergence(
-                cols["episode"], cols["reward"], window=500, band=0.05, final_fraction=0.2
+            command = "python benchmarks/learning.py " + " ".join(
+                [f"--setup {args.setup}", f"--algos {algo}", f"--seeds {seed}"]
+                + ([f"--episodes {args.episodes}"] if args.episodes else [])
             )
-            record = {
-                "date": str(date.today()),
-                "machine": f"{platform.machine()}, "
-                f"{torch.get_num_threads()} torch thread(s), torch {torch.__version__}",
-                "command": "python benchmarks/learning.py "
-                + " ".join(
-                    [f"--setup {args.setup}", f"--algos {algo}", f"--seeds {seed}"]
-                    + ([f"--episodes {args.episodes}"] if args.episodes else [])
-                ),
-                "setup": args.setup,
-                "algo": algo,
-                "seed": seed,
-                "episodes": summary["episode"],
-                "updates": summary["updates"],
-                "wall_s": wall,
-                "fps": summary["frames"] / summary["timings"]["total"],
-                "timings": summary["timings"],
-                "converged_episode": conv_episode,
-                "converged_reward": conv_reward,
-                "eval": {
-                    k: final[k]
-                    for k in (
-                        "coverage",
-                        "coverage_ci95",
-                        "collision_rate",
-                        "collision_rate_ci95",
-                        "reward",
-                        "reward_ci95",
-                        "episodes",
-                    )
-                },
-                "scripted": {
-                    k: v
-                    for k, v in scripted(cfg).items()
-                    if k.split("_ci95")[0] in ("coverage", "collision_rate", "reward")
-                },
-            }
+            record = record_of(run_dir, cfg, setup=args.setup, command=command, wall=wall)
             with results.open("a") as f:
                 f.write(json.dumps(record) + "\n")
             print(json.dumps(record, indent=1))
