@@ -142,6 +142,256 @@ def _splice(a: np.ndarray, drop: np.ndarray | None, b: np.ndarray) -> np.ndarray
     return np.sort(np.concatenate((a, b)), kind="stable")
 
 
+# --------------------------------------------------------------- numba kernels
+# The compiled backend (``backend="numba"``): the hot loops of the numpy
+# reference path, as a few plain loops over the same arrays. Compiled on first
+# use and cached on disk (``cache=True``), so that only the first process on a
+# machine pays the compile time. numba is optional: without it (or if it fails
+# to import) the sampler uses the numpy path.
+try:
+    import numba as _numba
+except Exception:  # ImportError, or a numba built for another numpy
+    _numba = None
+
+#: Backends accepted by ``RankPrioritizedSampler(backend=...)``.
+BACKENDS = ("numba", "numpy")
+#: Whether the compiled backend is available.
+HAVE_NUMBA = _numba is not None
+#: The backend of samplers built with ``backend=None``: ``None`` picks
+#: ``"numba"`` when it is available, else ``"numpy"``; set it to force one.
+DEFAULT_BACKEND: str | None = None
+
+if _numba is not None:
+    _njit = _numba.njit(cache=True, nogil=True)
+    _NB_FLAG = np.int64(-(2**63))
+    _NB_KEY_MASK = np.int64(2**63 - 1)
+    _NB_SLOT_MASK = np.int64(_SLOT_MASK)
+
+    @_njit
+    def _nb_search(sorted_, fence, keys, out):  # pragma: no cover - compiled
+        """``out = searchsorted(sorted_, keys)`` through the fence ``fence[b] = sorted_[16 b + 15]``.
+
+        Branch-free binary searches run one level at a time over all the keys,
+        so that their cache misses overlap (one search alone is a chain of
+        dependent loads): first in the fence, then inside the 16-entry blocks.
+        """
+        n, nf, k = len(sorted_), len(fence), len(keys)
+        for i in range(k):
+            out[i] = 0
+        if n == 0:
+            return
+        if nf:
+            length = nf
+            while length > 1:
+                half = length >> 1
+                for i in range(k):
+                    b = out[i]
+                    out[i] = b + half if fence[b + half] < keys[i] else b
+                length -= half
+            for i in range(k):
+                b = out[i]
+                out[i] = 16 * (b + 1) if fence[b] < keys[i] else 16 * b
+        # the answer lies in [out, out + 16] (clipped to n)
+        half = 8
+        while half:
+            for i in range(k):
+                lo = out[i]
+                probe = min(lo + half - 1, n - 1)
+                out[i] = lo + half if sorted_[probe] < keys[i] else lo
+            half >>= 1
+        for i in range(k):
+            lo = out[i]
+            if sorted_[min(lo, n - 1)] < keys[i]:
+                lo += 1
+            out[i] = min(lo, n)
+
+    @_njit
+    def _nb_locate(
+        ranks, recent, above, stale, sorted_, keys, pos, from_sorted
+    ):  # pragma: no cover
+        """Keys (and positions) of the entries at the sorted global ``ranks``.
+
+        Recent entry ``j`` has rank ``j + 1 + above[j]``; the ``k``-th (0-based)
+        valid entry of the sorted array sits at ``k + #{d : stale[d] - d <= k}``.
+        Both increase, so one forward pass finds the positions; a second pass
+        gathers the sorted-array keys (independent loads, which overlap).
+        """
+        m, nd = len(recent), len(stale)
+        t, d = 0, 0
+        for i in range(len(ranks)):
+            r = ranks[i]
+            while t < m and t + 1 + above[t] < r:
+                t += 1
+            if t < m and t + 1 + above[t] == r:
+                keys[i] = recent[t]
+                pos[i] = t
+                from_sorted[i] = False
+            else:
+                q = r - 1 - t
+                while d < nd and stale[d] - d <= q:
+                    d += 1
+                pos[i] = q + d
+                from_sorted[i] = True
+        for i in range(len(ranks)):
+            if from_sorted[i]:
+                keys[i] = sorted_[pos[i]]
+
+    @_njit
+    def _nb_update(
+        slot, idx, keys, cur, new_keys, sorted_, fence, stale, recent, above, last_keys, last_pos
+    ):  # pragma: no cover - compiled
+        """``_set_keys`` of the numpy path, one pass per array.
+
+        ``cur`` is ``np.sort(slot[idx])``: the flagged (recent) keys in key
+        order, then the empty slots (-1), then the sorted-array keys in key
+        order; ``new_keys`` is ``np.sort(keys)``. Returns the new stale
+        positions, recent keys and above counts and the number of slots that
+        were empty; ``slot`` and ``above`` are updated in place.
+        """
+        k, m, nd = len(idx), len(recent), len(stale)
+        n_recent = 0
+        while n_recent < k and cur[n_recent] < -1:
+            n_recent += 1
+        e = n_recent
+        while e < k and cur[e] == -1:
+            e += 1
+        added = e - n_recent
+        n_sorted = k - e
+        for i in range(k):
+            slot[idx[i]] = keys[i] | _NB_FLAG
+        # positions of the entries turning stale: from the last sample, else searched
+        pos = np.empty(n_sorted, np.int32)
+        nl, j, n_miss = len(last_keys), 0, 0
+        for i in range(n_sorted):
+            x = cur[e + i]
+            while j < nl and last_keys[j] < x:
+                j += 1
+            if j < nl and last_keys[j] == x:
+                pos[i] = last_pos[j]
+            else:
+                pos[i] = -1
+                n_miss += 1
+        if n_miss:
+            miss = np.empty(n_miss, np.int64)
+            at = 0
+            for i in range(n_sorted):
+                if pos[i] < 0:
+                    miss[at] = cur[e + i]
+                    at += 1
+            found = np.empty(n_miss, np.int64)
+            _nb_search(sorted_, fence, miss, found)
+            at = 0
+            for i in range(n_sorted):
+                if pos[i] < 0:
+                    pos[i] = found[at]
+                    at += 1
+        # each recent entry loses one "above" per new stale entry ranked above it
+        if m and n_sorted:
+            valid_above = np.empty(n_sorted, np.int64)
+            d = 0
+            for i in range(n_sorted):
+                while d < nd and stale[d] < pos[i]:
+                    d += 1
+                valid_above[i] = pos[i] - d
+            c = 0
+            for j in range(m):
+                a = above[j]
+                while c < n_sorted and valid_above[c] < a:
+                    c += 1
+                above[j] = a - c
+        # merge the new stale positions in
+        new_stale = np.empty(nd + n_sorted, np.int32)
+        a, b = 0, 0
+        for o in range(nd + n_sorted):
+            if b >= n_sorted or (a < nd and stale[a] < pos[b]):
+                new_stale[o] = stale[a]
+                a += 1
+            else:
+                new_stale[o] = pos[b]
+                b += 1
+        nd += n_sorted
+        # the new keys: insertion points in the sorted array, minus the stale ones above
+        ins = np.empty(k, np.int64)
+        _nb_search(sorted_, fence, new_keys, ins)
+        new_above = np.empty(k, np.int32)
+        d = 0
+        for i in range(k):
+            while d < nd and new_stale[d] < ins[i]:
+                d += 1
+            new_above[i] = ins[i] - d
+        # recent set: drop the updated recent keys (cur[:n_recent], flag cleared,
+        # in key order), merge the new ones in
+        out_m = m - n_recent + k
+        out_recent = np.empty(out_m, np.int64)
+        out_above = np.empty(out_m, np.int32)
+        a, b, r, o = 0, 0, 0, 0
+        while o < out_m:
+            if a < m and r < n_recent and recent[a] == (cur[r] & _NB_KEY_MASK):
+                a += 1
+                r += 1
+            elif b >= k or (a < m and recent[a] < new_keys[b]):
+                out_recent[o] = recent[a]
+                out_above[o] = above[a]
+                a += 1
+                o += 1
+            else:
+                out_recent[o] = new_keys[b]
+                out_above[o] = new_above[b]
+                b += 1
+                o += 1
+        return new_stale, out_recent, out_above, added
+
+    @_njit
+    def _nb_fold(sorted_, stale, recent, above, out, slot):  # pragma: no cover - compiled
+        """Writes the valid sorted-array entries merged with the recent ones into ``out``.
+
+        Recent entry ``j`` goes to ``out[j + above[j]]``, the runs of valid
+        entries between them are copied, and the new fence
+        (``out[16 b + 15]``) is read off while the output is in cache.
+        """
+        ns, nd, m, n_out = len(sorted_), len(stale), len(recent), len(out)
+        fence = np.empty(n_out // 16, np.int64)
+        s, d, o = 0, 0, 0
+        for j in range(m + 1):
+            target = j + above[j] if j < m else n_out
+            while o < target:
+                nxt = stale[d] if d < nd else ns
+                if s == nxt:
+                    s += 1
+                    d += 1
+                    continue
+                cnt = min(nxt - s, target - o)
+                for q in range(cnt):
+                    out[o + q] = sorted_[s + q]
+                f = o >> 4
+                while 16 * f + 15 < o + cnt:
+                    fence[f] = out[16 * f + 15]
+                    f += 1
+                o += cnt
+                s += cnt
+            if j < m:
+                out[o] = recent[j]
+                slot[recent[j] & _NB_SLOT_MASK] = recent[j]
+                if o & 15 == 15:
+                    fence[o >> 4] = recent[j]
+                o += 1
+        return fence
+
+
+def _as_backend(backend: str | None) -> str:
+    if backend is None:
+        backend = DEFAULT_BACKEND
+    if backend is None:
+        return "numba" if HAVE_NUMBA else "numpy"
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS} or None, got backend={backend!r}")
+    if backend == "numba" and not HAVE_NUMBA:
+        raise ImportError(
+            "backend='numba' needs numba (pip install numba); backend='numpy' works without it"
+        )
+    return backend
+
+
 class _RankLaw:
     """The rank weights ``k ** -alpha`` and their cumulative sums ``C(k)``.
 
@@ -294,12 +544,21 @@ class RankPrioritizedSampler(PrioritizedSampler):
             merge against the O(recent) work of each update.
         device: device of the returned indices and weights. Defaults to the
             storage's device.
+        backend: ``"numba"`` (the hot loops compiled by numba, cached on disk
+            after the first compilation) or ``"numpy"`` (the pure-numpy
+            reference implementation). Defaults to ``"numba"`` when numba can
+            be imported, else ``"numpy"`` (or to the module-level
+            ``agv_torchrl.data.rank_sampler.DEFAULT_BACKEND`` when set). Both keep the same structure and
+            return the same samples for the same random state; it is a speed
+            knob, not saved in the state dict, and a pickled sampler whose
+            backend is missing on load falls back to ``"numpy"``.
 
     Raises:
         ValueError: if ``alpha < 0``, ``offset`` is outside ``[0, 1]``,
-            ``beta < 0``, ``eps < 0`` or ``reduction`` is unknown; in
+            ``beta < 0``, ``eps < 0``, ``reduction`` or ``backend`` is unknown; in
             :meth:`update_priority`, for NaN, infinite or negative priorities.
         RuntimeError: when sampling an empty buffer.
+        ImportError: for ``backend="numba"`` when numba cannot be imported.
 
     Examples:
         >>> import torch
@@ -338,6 +597,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         *,
         fold_threshold: int | None = None,
         device: torch.device | str | None = None,
+        backend: str | None = None,
     ) -> None:
         # PrioritizedSampler.__init__ is deliberately not called: it allocates
         # the C++ sum and min trees, which this sampler does not use.
@@ -361,6 +621,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         if fold_threshold < 1:
             raise ValueError(f"fold_threshold must be >= 1, got fold_threshold={fold_threshold}")
         self._fold_threshold = fold_threshold
+        self._backend = _as_backend(backend)
         self._build_rank_table()
         self._init()
 
@@ -407,6 +668,11 @@ class RankPrioritizedSampler(PrioritizedSampler):
     def size(self) -> int:
         """Number of entries that hold a priority (``N`` in the formula)."""
         return self._n
+
+    @property
+    def backend(self) -> str:
+        """``"numba"`` or ``"numpy"``: the implementation of the hot loops (see the class docs)."""
+        return self._backend
 
     @property
     def max_size(self) -> int:
@@ -458,6 +724,13 @@ class RankPrioritizedSampler(PrioritizedSampler):
         state["_buffers"] = None
         state["_fence"] = None
         return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        backend = state.get("_backend", "numba")
+        if backend == "numba" and not HAVE_NUMBA:
+            backend = "numpy"
+        state["_backend"] = backend
+        self.__dict__.update(state)
 
     def _maybe_init_from_storage(self, storage: Storage | None) -> None:
         # the parent rebuilds its trees here; priorities stay on the CPU
@@ -647,6 +920,11 @@ class RankPrioritizedSampler(PrioritizedSampler):
         """
         sorted_ = self._sorted
         n = len(sorted_)
+        if self._backend == "numba":
+            keys = np.ascontiguousarray(keys, dtype=np.int64)
+            out = np.empty(len(keys), dtype=np.int64)
+            _nb_search(sorted_, self._fence_array(), keys, out)
+            return out.astype(_POS)
         if n < 4 * _FENCE * _FENCE:
             return _count_below(sorted_, keys)
         if self._fence is None:
@@ -660,8 +938,36 @@ class RankPrioritizedSampler(PrioritizedSampler):
         lo += sorted_[np.minimum(lo, n - 1)] < keys
         return np.minimum(lo, n).astype(_POS)
 
+    def _fence_array(self) -> np.ndarray:
+        if self._fence is None:
+            self._fence = self._sorted[_FENCE - 1 :: _FENCE].copy()
+        return self._fence
+
     def _set_keys(self, idx: np.ndarray, keys: np.ndarray) -> None:
         """Moves the (unique, sorted) slots ``idx`` to their new ``keys``."""
+        if self._backend == "numba":
+            idx = np.ascontiguousarray(idx, dtype=np.int64)
+            keys = np.ascontiguousarray(keys, dtype=np.int64)
+            # numpy's (vectorised) sorts beat numba's quicksort on these small arrays
+            self._stale, self._recent, self._above, added = _nb_update(
+                self._slot,
+                idx,
+                keys,
+                np.sort(self._slot[idx]),
+                np.sort(keys),
+                self._sorted,
+                self._fence_array(),
+                self._stale,
+                self._recent,
+                self._above,
+                self._last_keys,
+                self._last_pos,
+            )
+            self._n += added
+            self._cache = None
+            if len(self._recent) > self._fold_threshold:
+                self._fold()
+            return
         cur = self._slot[idx]
         in_sorted = cur >= 0
         in_recent = cur < -1
@@ -721,6 +1027,12 @@ class RankPrioritizedSampler(PrioritizedSampler):
             )
         first, second, mask = self._buffers
         nsorted, m = len(self._sorted), len(self._recent)
+        if self._backend == "numba":
+            n_out = nsorted - len(self._stale) + m
+            out = (second if np.may_share_memory(self._sorted, first) else first)[:n_out]
+            fence = _nb_fold(self._sorted, self._stale, self._recent, self._above, out, self._slot)
+            self._reset_after_fold(out, fence)
+            return
         if len(self._stale):
             valid = mask[:nsorted]
             valid[:] = True
@@ -737,8 +1049,11 @@ class RankPrioritizedSampler(PrioritizedSampler):
         out[at] = self._recent
         out[rest] = kept
         self._slot[self._recent & _SLOT_MASK] = self._recent
+        self._reset_after_fold(out, None)
+
+    def _reset_after_fold(self, out: np.ndarray, fence: np.ndarray | None) -> None:
         self._sorted = out
-        self._fence = None
+        self._fence = fence
         self._stale = np.empty(0, dtype=_POS)
         self._recent = np.empty(0, dtype=np.int64)
         self._above = np.empty(0, dtype=_POS)
@@ -757,6 +1072,16 @@ class RankPrioritizedSampler(PrioritizedSampler):
 
     def _keys_at_ranks(self, ranks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Keys of the entries at global ``ranks`` (1-based), their sorted-array positions and origin."""
+        if self._backend == "numba":
+            # one forward pass over the sorted ranks
+            ranks = np.ascontiguousarray(ranks, dtype=np.int64)
+            keys = np.empty(len(ranks), dtype=np.int64)
+            pos = np.empty(len(ranks), dtype=_POS)
+            from_sorted = np.empty(len(ranks), dtype=bool)
+            _nb_locate(
+                ranks, self._recent, self._above, self._stale, self._sorted, keys, pos, from_sorted
+            )
+            return keys, pos, from_sorted
         recent_ranks, gaps = self._rank_arrays()
         ranks = ranks.astype(_POS)
         m = len(self._recent)

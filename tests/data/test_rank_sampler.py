@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import doctest
 import io
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +20,13 @@ from torchrl.data import (
 )
 from torchrl.data.replay_buffers.scheduler import LinearScheduler
 
-from agv_torchrl.data import RankPrioritizedSampler
-from agv_torchrl.data.rank_sampler import _RankLaw
+from agv_torchrl.data import RankPrioritizedSampler, rank_sampler
+from agv_torchrl.data.rank_sampler import HAVE_NUMBA, _RankLaw
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "replay.md"
+
+NEEDS_NUMBA = pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed")
+BACKENDS = ["numpy", pytest.param("numba", marks=NEEDS_NUMBA)]
 
 
 def expected_probabilities(priority: np.ndarray, alpha: float, offset: float) -> np.ndarray:
@@ -89,6 +93,13 @@ class TestRankLaw:
 
 
 class TestRankPrioritizedSampler:
+    @pytest.fixture(autouse=True, params=BACKENDS)
+    def backend(self, request, monkeypatch):
+        """Runs every test with both backends (the module-level default)."""
+        monkeypatch.setattr(rank_sampler, "DEFAULT_BACKEND", request.param)
+        assert RankPrioritizedSampler(4).backend == request.param
+        return request.param
+
     # ------------------------------------------------------------ distribution
     @pytest.mark.parametrize(
         "alpha,offset", [(0.6, 0.442), (1.0, 0.0), (0.0, 0.3), (2.0, 0.1), (0.6, 1.0), (0.3, 0.9)]
@@ -488,6 +499,94 @@ class TestRankPrioritizedSampler:
         assert sampler.size == 0
         with pytest.raises(RuntimeError, match="empty buffer"):
             sampler.sample(LazyTensorStorage(64), 4)
+
+    # ----------------------------------------------------- layout independence
+    def test_same_samples_whatever_the_layout(self, tmp_path, backend):
+        # the same stored priorities and RNG state give the same indices and
+        # weights, before and after a fold, after a state round trip, a pickle
+        # and with the other backend; with the buffer's generator and with
+        # torch's global RNG
+        n = 500
+        rng = np.random.default_rng(11)
+        live = make_sampler(n, fold_threshold=300, alpha=0.7, offset=0.2, beta=0.6)
+        storage = filled_storage(n)
+        live.update_priority(torch.arange(n), torch.from_numpy(rng.integers(0, 50, n) * 0.1))
+        for _ in range(6):
+            index, _ = live.sample(storage, 64)
+            live.update_priority(index, torch.from_numpy(rng.integers(0, 50, 64) * 0.1))
+        assert len(live._recent) and len(live._stale)  # an unfolded layout
+        other = "numba" if backend == "numpy" else "numpy"
+        layouts = {"live": live}
+        loaded = RankPrioritizedSampler(n)
+        loaded.load_state_dict(live.state_dict())
+        layouts["state_dict"] = loaded
+        live.dumps(tmp_path / "s")
+        loads = RankPrioritizedSampler(n)
+        loads.loads(tmp_path / "s")
+        layouts["dumps"] = loads
+        layouts["pickle"] = pickle.loads(pickle.dumps(live))
+        if HAVE_NUMBA:
+            crossed = RankPrioritizedSampler(n, backend=other)
+            crossed.load_state_dict(live.state_dict())
+            layouts[other] = crossed
+        folded = pickle.loads(pickle.dumps(live))
+        folded._fold()
+        assert not len(folded._recent) and not len(folded._stale)
+        layouts["folded"] = folded
+
+        def draw(sampler, generator):
+            sampler._rng = generator
+            if generator is None:
+                torch.manual_seed(5)
+            index, info = sampler.sample(storage, 2000)
+            return index, info["priority_weight"]
+
+        for generator in (lambda: torch.Generator().manual_seed(3), lambda: None):
+            ref_index, ref_weight = draw(live, generator())
+            assert len(np.unique(ref_index.numpy())) > 200
+            for name, sampler in layouts.items():
+                index, weight = draw(sampler, generator())
+                assert torch.equal(index, ref_index), name
+                assert torch.equal(weight, ref_weight), name
+
+    @NEEDS_NUMBA
+    def test_backends_build_the_same_structure(self):
+        # the same calls leave the numba and numpy samplers with identical arrays
+        n = 700
+        rng = np.random.default_rng(12)
+        pair = [make_sampler(n, fold_threshold=150, backend=b) for b in ("numpy", "numba")]
+        storage = filled_storage(n)
+        for step in range(40):
+            if step % 2 and pair[0].size == n:
+                index = [s.sample(storage, 100)[0] for s in pair]
+                torch.testing.assert_close(index[0], index[1])
+                index = index[0]
+            else:
+                index = torch.from_numpy(rng.integers(0, n, int(rng.integers(1, 200))))
+            values = torch.from_numpy(rng.integers(0, 8, len(index)) * 0.5)
+            for s in pair:
+                s.update_priority(index, values)
+            for name in ("_slot", "_sorted", "_stale", "_recent", "_above", "_last_pos"):
+                np.testing.assert_array_equal(getattr(pair[0], name), getattr(pair[1], name))
+            assert pair[0].size == pair[1].size
+
+    def test_backend_argument(self, monkeypatch):
+        with pytest.raises(ValueError, match="backend"):
+            RankPrioritizedSampler(10, backend="cuda")
+        assert RankPrioritizedSampler(10, backend="numpy").backend == "numpy"
+        sampler = RankPrioritizedSampler(10, backend="numba" if HAVE_NUMBA else "numpy")
+        sampler.update_priority(torch.arange(10), torch.rand(10))
+        blob = pickle.dumps(sampler)
+        assert pickle.loads(blob).backend == sampler.backend
+        # without numba: an explicit request fails, a pickled numba sampler falls back
+        monkeypatch.setattr(rank_sampler, "HAVE_NUMBA", False)
+        with pytest.raises(ImportError, match="numba"):
+            RankPrioritizedSampler(10, backend="numba")
+        monkeypatch.setattr(rank_sampler, "DEFAULT_BACKEND", None)
+        assert RankPrioritizedSampler(10).backend == "numpy"
+        restored = pickle.loads(blob)
+        assert restored.backend == "numpy"
+        torch.testing.assert_close(restored.probabilities(), sampler.probabilities())
 
     # -------------------------------------------------------------- bad input
     @pytest.mark.parametrize(
