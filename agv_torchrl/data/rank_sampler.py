@@ -206,32 +206,83 @@ if _numba is not None:
             out[i] = min(lo, n)
 
     @_njit
+    def _nb_gallop(a, lo, hi, x):  # pragma: no cover - compiled
+        """First position in ``[lo, hi)`` of sorted ``a`` with ``a[pos] >= x`` (else ``hi``).
+
+        Galloping from ``lo``: cheap when the answer is near ``lo``, as for
+        sorted queries stepping through a sorted array.
+        """
+        step = 1
+        top = lo
+        while top < hi and a[top] < x:
+            lo = top + 1
+            top = lo + step
+            step *= 2
+        if top > hi:
+            top = hi
+        while lo < top:
+            mid = (lo + top) >> 1
+            if a[mid] < x:
+                lo = mid + 1
+            else:
+                top = mid
+        return lo
+
+    @_njit
     def _nb_locate(
         ranks, recent, above, stale, sorted_, keys, pos, from_sorted
-    ):  # pragma: no cover
+    ):  # pragma: no cover - compiled
         """Keys (and positions) of the entries at the sorted global ``ranks``.
 
-        Recent entry ``j`` has rank ``j + 1 + above[j]``; the ``k``-th (0-based)
-        valid entry of the sorted array sits at ``k + #{d : stale[d] - d <= k}``.
-        Both increase, so one forward pass finds the positions; a second pass
-        gathers the sorted-array keys (independent loads, which overlap).
+        Recent entry ``j`` has rank ``j + 1 + above[j]``; the ``q``-th (0-based)
+        valid entry of the sorted array sits at ``q + #{d : stale[d] - d <= q}``.
+        Both increase, so each rank gallops on from the previous one; a second
+        pass gathers the sorted-array keys (independent loads, which overlap).
         """
         m, nd = len(recent), len(stale)
         t, d = 0, 0
         for i in range(len(ranks)):
             r = ranks[i]
-            while t < m and t + 1 + above[t] < r:
-                t += 1
+            # t = #{j : j + 1 + above[j] < r}
+            if t < m and t + 1 + above[t] < r:
+                lo, step = t + 1, 1
+                top = lo
+                while top < m and top + 1 + above[top] < r:
+                    lo = top + 1
+                    top = lo + step
+                    step *= 2
+                top = min(top, m)
+                while lo < top:
+                    mid = (lo + top) >> 1
+                    if mid + 1 + above[mid] < r:
+                        lo = mid + 1
+                    else:
+                        top = mid
+                t = lo
             if t < m and t + 1 + above[t] == r:
                 keys[i] = recent[t]
                 pos[i] = t
                 from_sorted[i] = False
-            else:
-                q = r - 1 - t
-                while d < nd and stale[d] - d <= q:
-                    d += 1
-                pos[i] = q + d
-                from_sorted[i] = True
+                continue
+            q = r - 1 - t
+            # d = #{j : stale[j] - j <= q}
+            if d < nd and stale[d] - d <= q:
+                lo, step = d + 1, 1
+                top = lo
+                while top < nd and stale[top] - top <= q:
+                    lo = top + 1
+                    top = lo + step
+                    step *= 2
+                top = min(top, nd)
+                while lo < top:
+                    mid = (lo + top) >> 1
+                    if stale[mid] - mid <= q:
+                        lo = mid + 1
+                    else:
+                        top = mid
+                d = lo
+            pos[i] = q + d
+            from_sorted[i] = True
         for i in range(len(ranks)):
             if from_sorted[i]:
                 keys[i] = sorted_[pos[i]]
@@ -240,13 +291,14 @@ if _numba is not None:
     def _nb_update(
         slot, idx, keys, cur, new_keys, sorted_, fence, stale, recent, above, last_keys, last_pos
     ):  # pragma: no cover - compiled
-        """``_set_keys`` of the numpy path, one pass per array.
+        """``_set_keys`` of the numpy path.
 
         ``cur`` is ``np.sort(slot[idx])``: the flagged (recent) keys in key
         order, then the empty slots (-1), then the sorted-array keys in key
-        order; ``new_keys`` is ``np.sort(keys)``. Returns the new stale
-        positions, recent keys and above counts and the number of slots that
-        were empty; ``slot`` and ``above`` are updated in place.
+        order; ``new_keys`` is ``np.sort(keys)``. Updates ``slot`` in place and
+        returns the new stale positions, recent keys and above counts and the
+        number of slots that were empty. The merges gallop over the long
+        arrays and copy the runs between the (few) changes.
         """
         k, m, nd = len(idx), len(recent), len(stale)
         n_recent = 0
@@ -260,12 +312,11 @@ if _numba is not None:
         for i in range(k):
             slot[idx[i]] = keys[i] | _NB_FLAG
         # positions of the entries turning stale: from the last sample, else searched
-        pos = np.empty(n_sorted, np.int32)
+        pos = np.empty(n_sorted, np.int64)
         nl, j, n_miss = len(last_keys), 0, 0
         for i in range(n_sorted):
             x = cur[e + i]
-            while j < nl and last_keys[j] < x:
-                j += 1
+            j = _nb_gallop(last_keys, j, nl, x)
             if j < nl and last_keys[j] == x:
                 pos[i] = last_pos[j]
             else:
@@ -285,30 +336,23 @@ if _numba is not None:
                 if pos[i] < 0:
                     pos[i] = found[at]
                     at += 1
-        # each recent entry loses one "above" per new stale entry ranked above it
-        if m and n_sorted:
-            valid_above = np.empty(n_sorted, np.int64)
-            d = 0
-            for i in range(n_sorted):
-                while d < nd and stale[d] < pos[i]:
-                    d += 1
-                valid_above[i] = pos[i] - d
-            c = 0
-            for j in range(m):
-                a = above[j]
-                while c < n_sorted and valid_above[c] < a:
-                    c += 1
-                above[j] = a - c
-        # merge the new stale positions in
+        # merge the new stale positions in; valid_above[b]: valid entries above
+        # the b-th new stale entry (before it turns stale)
         new_stale = np.empty(nd + n_sorted, np.int32)
-        a, b = 0, 0
-        for o in range(nd + n_sorted):
-            if b >= n_sorted or (a < nd and stale[a] < pos[b]):
-                new_stale[o] = stale[a]
-                a += 1
-            else:
-                new_stale[o] = pos[b]
-                b += 1
+        valid_above = np.empty(n_sorted, np.int64)
+        a, o = 0, 0
+        for b in range(n_sorted):
+            p = pos[b]
+            end = _nb_gallop(stale, a, nd, p)
+            for q in range(a, end):
+                new_stale[o + q - a] = stale[q]
+            o += end - a
+            a = end
+            valid_above[b] = p - a
+            new_stale[o] = p
+            o += 1
+        for q in range(a, nd):
+            new_stale[o + q - a] = stale[q]
         nd += n_sorted
         # the new keys: insertion points in the sorted array, minus the stale ones above
         ins = np.empty(k, np.int64)
@@ -316,29 +360,38 @@ if _numba is not None:
         new_above = np.empty(k, np.int32)
         d = 0
         for i in range(k):
-            while d < nd and new_stale[d] < ins[i]:
-                d += 1
+            d = _nb_gallop(new_stale, d, nd, ins[i])
             new_above[i] = ins[i] - d
         # recent set: drop the updated recent keys (cur[:n_recent], flag cleared,
-        # in key order), merge the new ones in
+        # in key order), merge the new ones in; an old recent entry loses one
+        # "above" per new stale entry ranked above it (valid_above < above)
         out_m = m - n_recent + k
         out_recent = np.empty(out_m, np.int64)
         out_above = np.empty(out_m, np.int32)
-        a, b, r, o = 0, 0, 0, 0
-        while o < out_m:
-            if a < m and r < n_recent and recent[a] == (cur[r] & _NB_KEY_MASK):
-                a += 1
+        a, b, r, o, c = 0, 0, 0, 0, 0
+        while True:
+            xn = new_keys[b] if b < k else _NB_KEY_MASK
+            xd = (cur[r] & _NB_KEY_MASK) if r < n_recent else _NB_KEY_MASK
+            x = min(xn, xd)
+            end = _nb_gallop(recent, a, m, x)
+            for q in range(a, end):
+                av = above[q]
+                while c < n_sorted and valid_above[c] < av:
+                    c += 1
+                out_recent[o] = recent[q]
+                out_above[o] = av - c
+                o += 1
+            a = end
+            if x == _NB_KEY_MASK:
+                break
+            if xd < xn:
+                a += 1  # recent[a] == xd: dropped
                 r += 1
-            elif b >= k or (a < m and recent[a] < new_keys[b]):
-                out_recent[o] = recent[a]
-                out_above[o] = above[a]
-                a += 1
-                o += 1
             else:
-                out_recent[o] = new_keys[b]
+                out_recent[o] = xn
                 out_above[o] = new_above[b]
-                b += 1
                 o += 1
+                b += 1
         return new_stale, out_recent, out_above, added
 
     @_njit
