@@ -131,3 +131,37 @@ class TestEvaluate:
         assert (tmp_path / "eval.json").is_file() and (tmp_path / "eval.gif").is_file()
         again = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=0)
         assert again["coverage"] == summary["coverage"]  # deterministic on fixed seeds
+
+    def test_agv_eval_command_line(self, tiny_config, tmp_path):
+        import json
+        import subprocess
+        import sys
+
+        Trainer(tiny_config(eval={"final_episodes": 0}), tmp_path).train()
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "agv_torchrl.evaluate",
+                f"checkpoint={tmp_path}/checkpoints/last.pt",
+                "episodes=20",
+                "seed=3",
+                "gif_episodes=1",
+            ],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        summary = json.loads((tmp_path / "eval.json").read_text())
+        assert summary["episodes"] == 20 and summary["seed"] == 3
+        assert "coverage" in out.stdout and "95% CI" in out.stdout
+        missing = subprocess.run(
+            [sys.executable, "-m", "agv_torchrl.evaluate", f"checkpoint={tmp_path}/nope.pt"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert missing.returncode != 0 and "nope.pt" in missing.stderr
