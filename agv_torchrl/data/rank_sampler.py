@@ -166,6 +166,7 @@ if _numba is not None:
     _NB_FLAG = np.int64(-(2**63))
     _NB_KEY_MASK = np.int64(2**63 - 1)
     _NB_SLOT_MASK = np.int64(_SLOT_MASK)
+    _NB_TOP = np.int64(_TOP)
 
     @_njit
     def _nb_search(sorted_, fence, keys, out):  # pragma: no cover - compiled
@@ -393,6 +394,36 @@ if _numba is not None:
                 o += 1
                 b += 1
         return new_stale, out_recent, out_above, added
+
+    @_njit
+    def _nb_keys(comp, value, eps):  # pragma: no cover - compiled
+        """The update's unique slots and their keys, from ``comp = sort(index * n + position)``.
+
+        The last position of each slot wins (as in the numpy path). Returns
+        the slots (sorted), their keys, the largest kept value and whether
+        every ``value + eps`` fits in float32.
+        """
+        n = len(comp)
+        slots = np.empty(n, np.int64)
+        stored = np.empty(n, np.float32)
+        vmax = -np.inf
+        u = 0
+        for i in range(n):
+            slot = comp[i] // n
+            if i + 1 < n and comp[i + 1] // n == slot:
+                continue
+            v = value[comp[i] % n]
+            vmax = max(vmax, v)
+            slots[u] = slot
+            stored[u] = np.float32(v + eps) + np.float32(0.0)  # -0.0 becomes +0.0
+            u += 1
+        bits = stored.view(np.int32)
+        keys = np.empty(u, np.int64)
+        finite = True
+        for i in range(u):
+            finite &= np.isfinite(stored[i])
+            keys[i] = ((_NB_TOP - np.int64(bits[i])) << _SLOT_BITS) | slots[i]
+        return slots[:u], keys, vmax, finite
 
     @_njit
     def _nb_fold(sorted_, stale, recent, above, out, slot):  # pragma: no cover - compiled
@@ -878,6 +909,16 @@ class RankPrioritizedSampler(PrioritizedSampler):
                 f"{self._max_capacity} ({len(bad)} such indices)"
             )
         self._check_values(value, idx)
+        if self._backend == "numba":
+            comp = idx * n + np.arange(n, dtype=np.int64)
+            comp.sort()
+            idx, keys, vmax, finite = _nb_keys(comp, np.ascontiguousarray(value), self._eps)
+            if self._max_raw is None or vmax > self._max_raw:
+                self._max_raw = vmax
+            if not finite:
+                raise ValueError(f"priorities overflow float32 once eps is added: got {vmax}")
+            self._set_keys(idx, keys)
+            return
         if n > 1:
             # sort by (index, position): sorted indices make the table lookups
             # cache-friendly, and the last position of each index wins

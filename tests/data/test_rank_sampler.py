@@ -624,6 +624,17 @@ class TestRankPrioritizedSampler:
         torch.testing.assert_close(sampler.probabilities(), before)
         assert sampler.default_priority == pytest.approx(0.5)
 
+    @pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")
+    def test_float32_overflow_is_rejected(self):
+        sampler = make_sampler(5)
+        sampler.update_priority(torch.arange(5), torch.rand(5))
+        before = sampler.probabilities()
+        with pytest.raises(ValueError, match="overflow float32"):
+            sampler.update_priority(
+                torch.tensor([1, 2]), torch.tensor([1.0, 3.5e38], dtype=torch.float64)
+            )
+        torch.testing.assert_close(sampler.probabilities(), before)
+
     def test_bad_index_and_shapes(self):
         sampler = RankPrioritizedSampler(5)
         with pytest.raises(IndexError, match="out of range"):
