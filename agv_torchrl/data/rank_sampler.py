@@ -430,26 +430,29 @@ if _numba is not None:
         """Writes the valid sorted-array entries merged with the recent ones into ``out``.
 
         Recent entry ``j`` goes to ``out[j + above[j]]``, the runs of valid
-        entries between them are copied, and the new fence
-        (``out[16 b + 15]``) is read off while the output is in cache.
+        entries between them are copied (the loops stay short and branch-free,
+        which matters at ~30 entries per run), and the new fence
+        (``out[16 b + 15]``) is read off the copied runs while they are in cache.
         """
         ns, nd, m, n_out = len(sorted_), len(stale), len(recent), len(out)
         fence = np.empty(n_out // 16, np.int64)
         s, d, o = 0, 0, 0
+        nxt = stale[0] if nd else ns  # the next stale position
         for j in range(m + 1):
             target = j + above[j] if j < m else n_out
             while o < target:
-                nxt = stale[d] if d < nd else ns
-                if s == nxt:
+                while s == nxt:
                     s += 1
                     d += 1
-                    continue
+                    nxt = stale[d] if d < nd else ns
                 cnt = min(nxt - s, target - o)
+                src = sorted_[s : s + cnt]
+                dst = out[o : o + cnt]
                 for q in range(cnt):
-                    out[o + q] = sorted_[s + q]
+                    dst[q] = src[q]
                 f = o >> 4
                 while 16 * f + 15 < o + cnt:
-                    fence[f] = out[16 * f + 15]
+                    fence[f] = src[16 * f + 15 - o]
                     f += 1
                 o += cnt
                 s += cnt
