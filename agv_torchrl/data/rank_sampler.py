@@ -1168,7 +1168,10 @@ class RankPrioritizedSampler(PrioritizedSampler):
         return self._cache
 
     def _keys_at_ranks(self, ranks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Keys of the entries at global ``ranks`` (1-based), their sorted-array positions and origin."""
+        """Keys of the entries at global ``ranks`` (1-based), their sorted-array positions and origin.
+
+        The numba backend needs ``ranks`` sorted (as :meth:`sample` passes them).
+        """
         if self._backend == "numba":
             # one forward pass over the sorted ranks
             ranks = np.ascontiguousarray(ranks, dtype=np.int64)
