@@ -162,7 +162,15 @@ HAVE_NUMBA = _numba is not None
 DEFAULT_BACKEND: str | None = None
 
 if _numba is not None:
-    _njit = _numba.njit(cache=True, nogil=True)
+
+    def _njit(fn):
+        try:
+            return _numba.njit(cache=True, nogil=True)(fn)
+        except RuntimeError:  # no writable cache location: compile in every process
+            return _numba.njit(nogil=True)(fn)
+
+    # the kernels hard-code the fence's block size of 16
+    assert _FENCE == 16
     _NB_FLAG = np.int64(-(2**63))
     _NB_KEY_MASK = np.int64(2**63 - 1)
     _NB_SLOT_MASK = np.int64(_SLOT_MASK)
