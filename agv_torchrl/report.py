@@ -42,6 +42,13 @@ PAPER = {
     (2, "ddpg_per"): (27000, 350.0, 0.591, 0.029),
 }
 ALGO_ORDER = ("maddpg_per", "maddpg", "ddpg_per", "ddpg")
+#: the buffer (sampler, reduction) each algo preset picks; other buffers get their own rows
+DEFAULT_BUFFER = {
+    "ddpg": ("uniform", "max"),
+    "maddpg": ("uniform", "max"),
+    "ddpg_per": ("rank", "agent0"),
+    "maddpg_per": ("rank", "max"),
+}
 # two-sided 95% Student-t quantiles for 1..30 degrees of freedom
 _T95 = (
     12.706,
@@ -85,9 +92,20 @@ class Run:
     algo: str
     n_agents: int
     seed: int
+    buffer: tuple[str, str] = ("uniform", "max")
     metrics: dict[str, list[float]] | None = None
     final_eval: dict | None = None
     problems: list[str] = field(default_factory=list)
+
+    @property
+    def variant(self) -> str:
+        """The algorithm, plus its buffer when that is not the algorithm's own."""
+        if DEFAULT_BUFFER.get(self.algo) in (None, self.buffer):
+            return self.algo
+        sampler, reduction = self.buffer
+        return f"{self.algo} (buffer={sampler}" + (
+            f", {reduction})" if sampler != "uniform" else ")"
+        )
 
 
 def mean_ci(values: list[float]) -> tuple[float, float]:
@@ -169,7 +187,13 @@ def find_runs(sweep: Path) -> list[Run]:
     for cfg_path in sorted(sweep.rglob(".hydra/config.yaml")):
         path = cfg_path.parent.parent
         cfg = OmegaConf.load(cfg_path)
-        run = Run(path, str(cfg.algo.name), int(cfg.env.n_agents), int(cfg.seed))
+        run = Run(
+            path,
+            str(cfg.algo.name),
+            int(cfg.env.n_agents),
+            int(cfg.seed),
+            buffer=(str(cfg.buffer.sampler), str(cfg.buffer.reduction)),
+        )
         metrics = path / "metrics.csv"
         if metrics.is_file():
             try:
@@ -200,7 +224,7 @@ def build_tables(runs: list[Run], *, window: int, band: float, final_fraction: f
     groups: dict[tuple[int, str], list[Run]] = {}
     for run in runs:
         if run.metrics is not None:
-            groups.setdefault((run.n_agents, run.algo), []).append(run)
+            groups.setdefault((run.n_agents, run.variant), []).append(run)
     order = {a: i for i, a in enumerate(ALGO_ORDER)}
     table3, table4 = [], []
     for (n, algo), members in sorted(
@@ -216,7 +240,7 @@ def build_tables(runs: list[Run], *, window: int, band: float, final_fraction: f
             )
             for r in members
         ]
-        paper = PAPER.get((n, algo), (math.nan,) * 4)
+        paper = PAPER.get((n, algo), (math.nan,) * 4)  # only the paper's own variants
         ce, ce_h = mean_ci([c[0] for c in conv])
         cr, cr_h = mean_ci([c[1] for c in conv])
         table3.append(
@@ -260,8 +284,8 @@ def plot_figures(runs: list[Run], out_dir: Path, *, window: int) -> list[Path]:
     paths = []
     for n in sorted({r.n_agents for r in runs if r.metrics is not None}):
         fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
-        for algo in ALGO_ORDER + tuple(sorted({r.algo for r in runs} - set(ALGO_ORDER))):
-            members = [r for r in runs if r.n_agents == n and r.algo == algo and r.metrics]
+        for algo in ALGO_ORDER + tuple(sorted({r.variant for r in runs} - set(ALGO_ORDER))):
+            members = [r for r in runs if r.n_agents == n and r.variant == algo and r.metrics]
             if not members:
                 continue
             length = min(len(r.metrics["episode"]) for r in members)

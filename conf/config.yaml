@@ -17,6 +17,10 @@ hydra:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.runtime.choices.algo}_${hydra.runtime.choices.env}_seed${seed}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    subdir: ${hydra.runtime.choices.env}/${hydra.runtime.choices.algo}/seed${seed}
+    # one directory per job: every swept key but env and algo appears in its name
+    subdir: ${hydra.runtime.choices.env}/${hydra.runtime.choices.algo}/${hydra.job.override_dirname}
   job:
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [env, algo, +experiment, experiment, train.progress, hydra.launcher.n_jobs]

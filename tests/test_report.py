@@ -65,6 +65,17 @@ def sweep(tmp_path_factory, tiny_config):
             (run / ".hydra").mkdir(parents=True)
             OmegaConf.save(OmegaConf.structured(cfg), run / ".hydra" / "config.yaml")
             Trainer(cfg, run).train()
+    # the same algorithm with another buffer: a row of its own
+    cfg = tiny_config(
+        algo={"name": "ddpg", "centralised": False},
+        buffer={"sampler": "rank"},
+        env={"n_agents": 1},
+        train={"episodes": 12},
+    )
+    run = root / "single_agv" / "ddpg" / "buffer=rank,seed=0"
+    (run / ".hydra").mkdir(parents=True)
+    OmegaConf.save(OmegaConf.structured(cfg), run / ".hydra" / "config.yaml")
+    Trainer(cfg, run).train()
     crashed = root / "single_agv" / "maddpg" / "seed0"
     (crashed / ".hydra").mkdir(parents=True)
     cfg = tiny_config(algo={"name": "maddpg"})
@@ -79,12 +90,16 @@ class TestReport:
         assert "Table 3" in text and "Table 4" in text
         assert "maddpg/seed0" in text and "no metrics.csv" in text  # the crashed run is listed
         rows3 = list(csv.DictReader((sweep / "table3.csv").open()))
-        assert {(r["algo"], r["seeds"]) for r in rows3} == {("ddpg", "2"), ("maddpg_per", "2")}
+        assert {(r["algo"], r["seeds"]) for r in rows3} == {
+            ("ddpg", "2"),
+            ("maddpg_per", "2"),
+            ("ddpg (buffer=rank, max)", "1"),
+        }
         assert float(next(r for r in rows3 if r["algo"] == "ddpg")["paper_reward"]) == 151.52
         rows4 = list(csv.DictReader((sweep / "table4.csv").open()))
         evals = [
             json.loads(p.read_text())["coverage"]
-            for p in (sweep / "single_agv" / "ddpg").rglob("eval.json")
+            for p in (sweep / "single_agv" / "ddpg").glob("seed*/eval.json")
         ]
         ddpg = next(r for r in rows4 if r["algo"] == "ddpg")
         assert float(ddpg["coverage_final"]) == pytest.approx(sum(evals) / len(evals))
