@@ -15,6 +15,7 @@ import logging
 import math
 import signal
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -124,6 +125,9 @@ class Trainer:
     Args:
         cfg: the validated run config.
         run_dir: where ``metrics.csv``, ``curves.png``, checkpoints and logs go.
+        env_factory: builds the training and evaluation envs, called like
+            :func:`make_env` (``(cfg, *, num_envs, seed, **overrides)``); pass one
+            to train on an ``AGVEnv`` subclass of your own. Default: :func:`make_env`.
 
     Examples:
         >>> import tempfile
@@ -137,15 +141,22 @@ class Trainer:
         (8, True)
     """
 
-    def __init__(self, cfg: Config, run_dir: str | Path) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        run_dir: str | Path,
+        *,
+        env_factory: Callable[..., AGVEnv] | None = None,
+    ) -> None:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
-        self.env = make_env(
+        env_factory = make_env if env_factory is None else env_factory
+        self.env = env_factory(
             cfg, num_envs=cfg.train.num_envs, seed=cfg.seed, terminate_on_completion=False
         )
-        self.eval_env = make_env(
+        self.eval_env = env_factory(
             cfg,
             num_envs=min(cfg.eval.episodes, 500),
             seed=cfg.eval.seed,
