@@ -52,16 +52,6 @@ plugins:
           paths: [.]
           options:
             docstring_style: google
-            # griffe's docstring checks are off until these Args entries list one
-            # parameter per line (griffe reads "a, b: ..." as one unknown parameter)
-            # and these keys get annotations; then delete the next two lines:
-            #   agv_torchrl/envs/agv_env.py (AGVEnv: min_target_distance..., wheelbase,
-            #   max_steering, arrival_reward...), envs/rendering.py (render_frames),
-            #   data/buffers.py (alpha, beta), modules/actors.py (num_cells, depth,
-            #   temperature, gradient, observation_key, action_key),
-            #   objectives/maddpg.py (MADDPGLoss: logits_key, action_key unannotated)
-            docstring_options:
-              warnings: false
             show_source: false
             show_root_heading: true
             show_root_full_path: true

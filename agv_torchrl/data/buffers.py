@@ -37,7 +37,8 @@ def make_replay_buffer(
             or ``"proportional"`` (TorchRL's ``PrioritizedSampler``).
         capacity: storage size (the paper: 1e6).
         batch_size: sample size (the paper: 1024).
-        alpha, beta: prioritisation exponent and importance-sampling exponent.
+        alpha: prioritisation exponent.
+        beta: importance-sampling exponent.
         offset: uniform share of the rank sampler (the paper's 0.442).
         eps: added to every priority.
         reduction: how per-AGV priorities ``[batch, n_agents]`` become one per

@@ -128,17 +128,27 @@ class AGVEnv(EnvBase):
         goal_radius: distance at which a target is reached (Eq. 8).
         collision_distance: AGV-obstacle centre distance of a collision (Eq. 11).
         agent_collision_distance: AGV-AGV centre distance of a collision.
-        min_target_distance, max_target_distance, max_target_bearing,
-            reach_margin, min_separation: spawn rules (see :mod:`.scenario`).
+        min_target_distance: least start-to-target distance.
+        max_target_distance: largest start-to-target distance.
+        max_target_bearing: largest angle between the initial heading and the target.
+        reach_margin: share of the episode a turn-then-drive path to the target may take.
+        min_separation: least distance between starts and between targets
+            (spawn rules: see :mod:`agv_torchrl.envs.scenario`).
         obstacle_clearance: least distance of an obstacle from starts and targets.
         obstacles_on_path: place static obstacles near the AGVs' straight paths.
         obstacle_speed: speed of moving obstacles (m/s).
-        wheelbase, max_steering: bicycle parameters.
+        wheelbase: bicycle wheel base ``L_A``.
+        max_steering: bicycle steering limit (rad).
         n_observed_obstacles: how many nearest obstacles each AGV sees
             (default: all).
-        arrival_reward, distance_weight, pre_arrival_radius, progress_weight,
-            collision_penalty, proximity_weight, pre_collision_radius: reward
-            terms (see :class:`~agv_torchrl.envs.rewards.RewardWeights`).
+        arrival_reward: bonus on reaching the target (Eq. 8).
+        distance_weight: weight of the distance penalty (Eq. 9).
+        pre_arrival_radius: distance at which the distance penalty saturates (Eq. 9).
+        progress_weight: weight of the progress term (a departure from the paper).
+        collision_penalty: penalty per step in collision (Eq. 11).
+        proximity_weight: weight of the pre-collision penalty (Eq. 12).
+        pre_collision_radius: distance under which the pre-collision penalty
+            applies (Eq. 12; see :class:`~agv_torchrl.envs.rewards.RewardWeights`).
         terminate_on_completion: end the episode (``terminated``) once every AGV
             has reached its target; with ``False`` every episode lasts
             ``max_steps`` steps (parked AGVs wait), which keeps batched worlds in

@@ -43,7 +43,9 @@ def render_frames(
         rollout: a rollout with a time dimension last in its batch size
             (``env.rollout`` output, shape ``[num_envs, T]``) or ``[T]``.
         world: which world to draw when the rollout has a leading world dimension.
-        arena_size, goal_radius, collision_distance: drawing scale; pass the env's.
+        arena_size: half-width of the arena (pass the env's).
+        goal_radius: radius of the drawn targets (pass the env's).
+        collision_distance: radius of the drawn obstacles (pass the env's).
         n_moving_obstacles: the last ones of the obstacle list are drawn hollow.
         size: frame width and height in pixels.
 

@@ -46,10 +46,13 @@ def make_actor(
         observation_dim: size of one AGV's observation.
         continuous: whether the action is continuous.
         share_params: one network for all AGVs (else one per AGV).
-        num_cells, depth: hidden width and number of hidden layers.
-        temperature, gradient: Gumbel-softmax temperature and gradient strategy.
+        num_cells: hidden width.
+        depth: number of hidden layers.
+        temperature: Gumbel-softmax temperature.
+        gradient: ``"gumbel"`` (straight-through Gumbel-softmax) or ``"pass_through"``.
         noise_sigma: exploration noise of the continuous actor.
-        observation_key, action_key: tensordict keys.
+        observation_key: where the observation is read.
+        action_key: where the action is written.
         device: parameter device.
 
     Returns:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import DDPGLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
@@ -67,8 +68,8 @@ class MADDPGLoss(DDPGLoss):
         actor_update: str = "per_agent",
         centralised: bool = True,
         logit_penalty: float = 0.0,
-        logits_key=("agents", "logits"),
-        action_key=("agents", "action"),
+        logits_key: NestedKey | None = ("agents", "logits"),
+        action_key: NestedKey = ("agents", "action"),
         loss_function: str = "l2",
     ) -> None:
         if actor_update not in ACTOR_UPDATES:
