@@ -183,3 +183,31 @@ class TestSignals:
         state = torch.load(tmp_path / "run" / "checkpoints" / "interrupted.pt", weights_only=False)
         assert 0 < state["counters"]["episode"] < 4000
         assert (tmp_path / "run" / "checkpoints" / "last_buffer").is_dir()
+
+
+class TestSchemaMatchesComponents:
+    def test_env_config_fields_are_agv_env_arguments_with_the_same_defaults(self):
+        import dataclasses
+        import inspect
+
+        from agv_torchrl.config import EnvConfig
+        from agv_torchrl.envs import AGVEnv
+
+        params = inspect.signature(AGVEnv.__init__).parameters
+        for f in dataclasses.fields(EnvConfig):
+            assert f.name in params, f.name
+            if f.name != "n_agents":  # the presets choose it; AGVEnv defaults to 1
+                assert params[f.name].default == f.default, f.name
+
+    def test_buffer_config_fields_are_factory_arguments(self):
+        import dataclasses
+        import inspect
+
+        from agv_torchrl.config import BufferConfig
+        from agv_torchrl.data import make_replay_buffer
+
+        params = inspect.signature(make_replay_buffer).parameters
+        schedule = {"beta_end", "beta_anneal_episodes"}  # the trainer's, not the buffer's
+        for f in dataclasses.fields(BufferConfig):
+            if f.name not in schedule:
+                assert f.name in params, f.name
