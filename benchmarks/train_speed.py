@@ -1,0 +1,77 @@
+"""Training speed: where the time of a run goes, and what a full run costs.
+
+Runs the default trainer (dual AGV, MADDPG-per, the paper's hyperparameters) for
+a short budget with learning from the first batch, reads the trainer's own
+timings (collection, buffer sampling, learning, priority updates, evaluation)
+and reports per-frame and per-update costs, plus the projected wall time of the
+30000-episode run (7500 updates of batch 1024 over 750000 frames) from those
+costs. ``--full`` runs the 30000 episodes instead and reports the measured time.
+
+    python benchmarks/train_speed.py               # ~1-2 minutes
+    python benchmarks/train_speed.py --full        # the whole 30000-episode run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import torch
+from hydra import compose, initialize_config_dir
+
+from agv_torchrl.train import config_dir, to_config
+from agv_torchrl.trainer import Trainer
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episodes", type=int, default=3000)
+    parser.add_argument("--full", action="store_true", help="run the 30000 episodes")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--algo", default="maddpg_per")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    episodes = 30_000 if args.full else args.episodes
+    overrides = [
+        f"algo={args.algo}",
+        f"train.episodes={episodes}",
+        "train.progress=false",
+        "eval.interval=1000",
+        "logger=none",
+    ]
+    if not args.full:
+        overrides.append("train.learning_starts=0")  # measure updates from the first batch
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        cfg = to_config(compose(config_name="config", overrides=overrides))
+    start = time.perf_counter()
+    summary = Trainer(cfg, tempfile.mkdtemp()).train()
+    wall = time.perf_counter() - start
+    t = summary["timings"]
+    frames, updates = summary["frames"], summary["updates"]
+    per_frame = t["collect"] / frames
+    per_update = (t["sample"] + t["learn"]) / updates
+    full_frames, full_updates = 30_000 * 25, (30_000 * 25 - 25 * 1024) // 100
+    eval_cost = t.get("evaluate", 0.0) / max(1, episodes // 1000)
+    projected = full_frames * per_frame + full_updates * per_update + 30 * eval_cost
+    report = {
+        "command": "python benchmarks/train_speed.py" + (" --full" if args.full else ""),
+        "threads": args.threads,
+        "episodes": episodes,
+        "frames": frames,
+        "updates": updates,
+        "wall_s": round(wall, 1),
+        "timings_s": {k: round(v, 2) for k, v in t.items()},
+        "collect_us_per_frame": round(1e6 * per_frame, 2),
+        "sample_ms_per_update": round(1e3 * t["sample"] / updates, 2),
+        "learn_ms_per_update": round(1e3 * (t["learn"] - t["priority"]) / updates, 2),
+        "priority_ms_per_update": round(1e3 * t["priority"] / updates, 2),
+        "training_fps": round(frames / t["total"], 1),
+        "projected_30000_episode_run_s": round(projected, 1),
+    }
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
