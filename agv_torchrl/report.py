@@ -325,7 +325,8 @@ def write_report(
     if not sweep.is_dir():
         raise FileNotFoundError(f"sweep directory {str(sweep)!r} does not exist")
     runs = find_runs(sweep)
-    usable = [r for r in runs if r.metrics is not None]
+    # a run without its final evaluation is unfinished (or crashed): listed, not counted
+    usable = [r for r in runs if r.metrics is not None and r.final_eval is not None]
     if not usable:
         raise ValueError(
             f"no runs in {str(sweep)!r}: expected run directories (from agv-train -m) with "

@@ -1,6 +1,7 @@
 import csv
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -76,6 +77,12 @@ def sweep(tmp_path_factory, tiny_config):
     (run / ".hydra").mkdir(parents=True)
     OmegaConf.save(OmegaConf.structured(cfg), run / ".hydra" / "config.yaml")
     Trainer(cfg, run).train()
+    # a run still going (or killed): metrics but no final evaluation
+    unfinished = root / "single_agv" / "maddpg_per" / "seed=9"
+    (unfinished / ".hydra").mkdir(parents=True)
+    cfg = tiny_config(algo={"name": "maddpg_per"}, env={"n_agents": 1})
+    OmegaConf.save(OmegaConf.structured(cfg), unfinished / ".hydra" / "config.yaml")
+    shutil.copy(root / "single_agv" / "maddpg_per" / "seed0" / "metrics.csv", unfinished)
     crashed = root / "single_agv" / "maddpg" / "seed0"
     (crashed / ".hydra").mkdir(parents=True)
     cfg = tiny_config(algo={"name": "maddpg"})
@@ -89,6 +96,7 @@ class TestReport:
         text = report.read_text()
         assert "Table 3" in text and "Table 4" in text
         assert "maddpg/seed0" in text and "no metrics.csv" in text  # the crashed run is listed
+        assert "maddpg_per/seed=9" in text and "no eval.json" in text  # so is the unfinished one
         rows3 = list(csv.DictReader((sweep / "table3.csv").open()))
         assert {(r["algo"], r["seeds"]) for r in rows3} == {
             ("ddpg", "2"),
