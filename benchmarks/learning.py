@@ -120,6 +120,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=None, help="override train.episodes")
     parser.add_argument("--out", default=str(HERE / "runs"), help="run directories go here")
     parser.add_argument("--from-sweep", default=None, help="summarize this sweep instead")
+    parser.add_argument(
+        "overrides", nargs="*", help="extra Hydra overrides, e.g. train.update_every=25"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     results = HERE / "learning_results.jsonl"
@@ -136,15 +139,18 @@ def main() -> None:
             ]
             if args.episodes:
                 overrides.append(f"train.episodes={args.episodes}")
+            overrides += args.overrides
             with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
                 cfg = to_config(compose(config_name="config", overrides=overrides))
-            run_dir = Path(args.out) / f"{args.setup}_{algo}_seed{seed}"
+            tag = "_".join(o.replace("=", "-") for o in args.overrides)
+            run_dir = Path(args.out) / f"{args.setup}_{algo}_seed{seed}{'_' + tag if tag else ''}"
             start = time.perf_counter()
             Trainer(cfg, run_dir).train()
             wall = time.perf_counter() - start
             command = "python benchmarks/learning.py " + " ".join(
                 [f"--setup {args.setup}", f"--algos {algo}", f"--seeds {seed}"]
                 + ([f"--episodes {args.episodes}"] if args.episodes else [])
+                + args.overrides
             )
             record = record_of(run_dir, cfg, setup=args.setup, command=command, wall=wall)
             with results.open("a") as f:
