@@ -226,6 +226,15 @@ class Trainer:
             return None
         from torchrl.record import loggers
 
+        needs = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(backend)
+        if needs is not None:
+            import importlib.util
+
+            if importlib.util.find_spec(needs) is None:
+                raise ImportError(
+                    f"logger.backend={backend!r} needs the {needs!r} package: "
+                    f"pip install 'agv-torchrl[{needs}]' (or use logger=csv)"
+                )
         name = f"{self.cfg.algo.name}_seed{self.cfg.seed}"
         if backend == "csv":
             return loggers.CSVLogger(exp_name=name, log_dir=str(self.run_dir / "logs"))

@@ -165,3 +165,20 @@ class TestEvaluate:
             timeout=300,
         )
         assert missing.returncode != 0 and "nope.pt" in missing.stderr
+
+
+class TestLoggers:
+    @pytest.mark.parametrize("backend", ["csv", "tensorboard", "wandb"])
+    def test_torchrl_logger_receives_the_scalars(self, tiny_config, tmp_path, backend, monkeypatch):
+        monkeypatch.setenv("WANDB_MODE", "offline")  # no network
+        monkeypatch.setenv("WANDB_SILENT", "true")
+        cfg = tiny_config(logger={"backend": backend}, eval={"final_episodes": 0})
+        Trainer(cfg, tmp_path).train()
+        written = [p for p in tmp_path.rglob("*") if p.is_file()]
+        if backend == "csv":
+            scalars = {p.stem for p in written if p.suffix == ".csv" and "logs" in p.parts}
+            assert {"reward", "coverage", "collision_rate", "fps"} <= scalars
+        elif backend == "tensorboard":
+            assert any("tfevents" in p.name for p in written)
+        else:
+            assert any(p.suffix == ".wandb" for p in written)
