@@ -6,6 +6,10 @@ defaults:
   - override /env: single_agv
 train:
   episodes: 5000
+  # a departure: 4 updates per 100 transitions. The paper does not give its update
+  # ratio; the original MADDPG's 1 per 100 leaves ~1000 updates in 5000 single-AGV
+  # episodes, too few to converge (docs/results.md measures both).
+  update_every: 25
 eval:
   interval: 250
   episodes: 200
