@@ -32,7 +32,15 @@ def _choice(name: str, value: Any, allowed: tuple) -> None:
 
 @dataclass
 class EnvConfig:
-    """Arguments of :class:`~agv_torchrl.envs.AGVEnv` (scenario, dynamics, reward)."""
+    """Arguments of :class:`~agv_torchrl.envs.AGVEnv` (scenario, dynamics, reward).
+
+    Examples:
+        >>> EnvConfig(n_agents=1).n_agents
+        1
+        >>> EnvConfig(n_agents=0)
+        Traceback (most recent call last):
+        ...
+        ValueError: env.n_agents=0: expected an integer >= 1"""
 
     n_agents: int = 2
     n_obstacles: int = 2
@@ -73,7 +81,11 @@ class EnvConfig:
 
 @dataclass
 class AlgoConfig:
-    """The learner: networks, loss and optimiser (defaults: the original MADDPG's)."""
+    """The learner: networks, loss and optimiser (defaults: the original MADDPG's).
+
+    Examples:
+        >>> AlgoConfig(name="ddpg", centralised=False).lr_actor
+        0.01"""
 
     name: str = "maddpg_per"
     centralised: bool = True
@@ -115,7 +127,11 @@ class AlgoConfig:
 
 @dataclass
 class BufferConfig:
-    """Arguments of :func:`~agv_torchrl.data.make_replay_buffer`."""
+    """Arguments of :func:`~agv_torchrl.data.make_replay_buffer`.
+
+    Examples:
+        >>> BufferConfig(sampler="rank").offset
+        0.442"""
 
     sampler: str = "rank"
     capacity: int = 1_000_000
@@ -167,7 +183,11 @@ class BufferConfig:
 
 @dataclass
 class TrainConfig:
-    """The training budget and schedule (counted in episodes, as the paper does)."""
+    """The training budget and schedule (counted in episodes, as the paper does).
+
+    Examples:
+        >>> TrainConfig(episodes=5000, num_envs=100).start_after  # batch_size * 25
+        25600"""
 
     episodes: int = 30_000
     num_envs: int = 100
@@ -203,6 +223,10 @@ class EvalConfig:
 
     The final one (``final_episodes`` worlds seeded by ``final_seed``) is what
     ``agv-eval`` does; it writes ``eval.json`` and ``eval.gif`` into the run.
+
+    Examples:
+        >>> EvalConfig(final_episodes=0).seed != EvalConfig().final_seed
+        True
     """
 
     interval: int = 1000
@@ -226,7 +250,11 @@ class EvalConfig:
 
 @dataclass
 class CheckpointConfig:
-    """When checkpoints are written (``last.pt`` always holds the latest)."""
+    """When checkpoints are written (``last.pt`` always holds the latest).
+
+    Examples:
+        >>> CheckpointConfig(interval=0).save_buffer
+        True"""
 
     interval: int = 5000
     save_buffer: bool = True
@@ -240,7 +268,11 @@ class CheckpointConfig:
 
 @dataclass
 class LoggerConfig:
-    """Which TorchRL logger receives the scalars (``metrics.csv`` is always written)."""
+    """Which TorchRL logger receives the scalars (``metrics.csv`` is always written).
+
+    Examples:
+        >>> LoggerConfig(backend="tensorboard").backend
+        'tensorboard'"""
 
     backend: str = "csv"
     project: str = "agv_torchrl"
@@ -252,7 +284,12 @@ class LoggerConfig:
 
 @dataclass
 class Config:
-    """The whole run."""
+    """The whole run.
+
+    Examples:
+        >>> cfg = Config()
+        >>> cfg.env.n_agents, cfg.algo.name, cfg.buffer.sampler
+        (2, 'maddpg_per', 'rank')"""
 
     env: EnvConfig = field(default_factory=EnvConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
@@ -276,7 +313,13 @@ class Config:
 
 
 def register_configs() -> None:
-    """Registers the schemas in Hydra's ConfigStore (called by the entry points)."""
+    """Registers the schemas in Hydra's ConfigStore (called by the entry points).
+
+    Examples:
+        >>> register_configs()
+        >>> from hydra.core.config_store import ConfigStore
+        >>> "config_schema.yaml" in ConfigStore.instance().repo
+        True"""
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()

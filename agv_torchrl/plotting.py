@@ -7,7 +7,15 @@ from pathlib import Path
 
 
 def read_metrics(path: str | Path) -> dict[str, list[float]]:
-    """Reads ``metrics.csv`` into columns of floats (empty cells become NaN)."""
+    """Reads ``metrics.csv`` into columns of floats (empty cells become NaN).
+
+    Examples:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "m.csv")
+        >>> _ = open(p, "w").write("episode,eval_coverage\\n100,\\n200,0.5\\n")
+        >>> read_metrics(p)["eval_coverage"]
+        [nan, 0.5]
+    """
     with Path(path).open(newline="") as f:
         rows = list(csv.DictReader(f))
     if not rows:

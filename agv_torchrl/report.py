@@ -86,7 +86,14 @@ _T95 = (
 
 @dataclass
 class Run:
-    """One finished (or crashed) run of a sweep."""
+    """One finished (or crashed) run of a sweep.
+
+    Examples:
+        >>> Run(Path("r"), "maddpg", 2, 0, buffer=("rank", "max")).variant
+        'maddpg (buffer=rank, max)'
+        >>> Run(Path("r"), "maddpg_per", 2, 0, buffer=("rank", "max")).variant
+        'maddpg_per'
+    """
 
     path: Path
     algo: str
@@ -127,7 +134,12 @@ def mean_ci(values: list[float]) -> tuple[float, float]:
 
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average (the first points average what exists so far)."""
+    """Trailing moving average (the first points average what exists so far).
+
+    Examples:
+        >>> moving_average(np.array([1.0, 3.0, 5.0, 7.0]), 2).tolist()
+        [1.0, 2.0, 4.0, 6.0]
+    """
     c = np.cumsum(np.insert(np.asarray(x, dtype=float), 0, 0.0))
     idx = np.arange(1, len(x) + 1)
     lo = np.maximum(idx - window, 0)
@@ -180,7 +192,13 @@ def convergence(
 
 
 def find_runs(sweep: Path) -> list[Run]:
-    """Every directory below ``sweep`` with a ``.hydra/config.yaml``."""
+    """Every directory below ``sweep`` with a ``.hydra/config.yaml``.
+
+    Examples:
+        >>> import tempfile
+        >>> find_runs(Path(tempfile.mkdtemp()))
+        []
+    """
     from omegaconf import OmegaConf
 
     runs = []
@@ -220,7 +238,10 @@ def _eval_at(run: Run, episode: float, key: str) -> float:
 
 
 def build_tables(runs: list[Run], *, window: int, band: float, final_fraction: float):
-    """Rows of Table 3 and Table 4 (one per number of AGVs and algorithm)."""
+    """Rows of Table 3 and Table 4 (one per number of AGVs and algorithm variant).
+
+    See :func:`write_report`, which calls it on the runs of a sweep.
+    """
     groups: dict[tuple[int, str], list[Run]] = {}
     for run in runs:
         if run.metrics is not None:
@@ -320,7 +341,15 @@ def plot_figures(runs: list[Run], out_dir: Path, *, window: int) -> list[Path]:
 def write_report(
     sweep: str | Path, *, window: int = 500, band: float = 0.05, final_fraction: float = 0.2
 ) -> Path:
-    """Writes ``report.md``, ``table3.csv``, ``table4.csv`` and the figures; returns report.md."""
+    """Writes ``report.md``, ``table3.csv``, ``table4.csv`` and the figures; returns report.md.
+
+    Examples:
+        >>> import tempfile
+        >>> write_report(tempfile.mkdtemp())  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: no runs in ...: expected run directories (from agv-train -m) with .hydra/config.yaml and metrics.csv
+    """
     sweep = Path(sweep)
     if not sweep.is_dir():
         raise FileNotFoundError(f"sweep directory {str(sweep)!r} does not exist")

@@ -19,7 +19,13 @@ from agv_torchrl.config import Config, register_configs
 
 
 def config_dir() -> str:
-    """``conf/``: inside the installed package, or at the top of a source checkout."""
+    """``conf/``: inside the installed package, or at the top of a source checkout.
+
+    Examples:
+        >>> from pathlib import Path
+        >>> (Path(config_dir()) / "algo" / "maddpg_per.yaml").is_file()
+        True
+    """
     here = Path(__file__).resolve().parent
     for candidate in (here / "conf", here.parent / "conf"):
         if (candidate / "config.yaml").is_file():
@@ -32,7 +38,15 @@ log = logging.getLogger("agv_torchrl.train")
 
 
 def to_config(cfg: DictConfig) -> Config:
-    """Validates the composed config (``__post_init__`` of every schema) and returns it."""
+    """Validates the composed config (``__post_init__`` of every schema) and returns it.
+
+    Examples:
+        >>> from hydra import compose, initialize_config_dir
+        >>> with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        ...     cfg = to_config(compose(config_name="config", overrides=["env=single_agv"]))
+        >>> cfg.env.n_agents, type(cfg).__name__
+        (1, 'Config')
+    """
     return OmegaConf.to_object(cfg)
 
 

@@ -53,17 +53,35 @@ METRIC_COLUMNS = (
 
 
 class NonFiniteLossError(RuntimeError):
-    """Raised when a loss becomes NaN or infinite; the last good checkpoint is kept."""
+    """Raised when a loss becomes NaN or infinite; the last good checkpoint is kept.
+
+    Examples:
+        >>> issubclass(NonFiniteLossError, RuntimeError)
+        True
+    """
 
 
 def make_env(cfg: Config, *, num_envs: int, seed: int, **overrides) -> AGVEnv:
-    """The :class:`AGVEnv` a config describes."""
+    """The :class:`AGVEnv` a config describes (``overrides`` replace ``env.*`` fields).
+
+    Examples:
+        >>> env = make_env(Config(), num_envs=3, seed=0, n_obstacles=1)
+        >>> env.batch_size, env.n_agents, env.n_obstacles
+        (torch.Size([3]), 2, 1)
+    """
     kwargs = asdict(cfg.env) | overrides
     return AGVEnv(num_envs=num_envs, seed=seed, device=cfg.device, **kwargs)
 
 
 def make_learner(cfg: Config, env: AGVEnv):
-    """Actor, exploration policy, critic and loss for ``cfg.algo`` on ``env``."""
+    """Actor, exploration policy, critic and loss for ``cfg.algo`` on ``env``.
+
+    Examples:
+        >>> cfg = Config()
+        >>> actor, explore, critic, loss = make_learner(cfg, make_env(cfg, num_envs=2, seed=0))
+        >>> type(loss).__name__, loss.actor_update
+        ('MADDPGLoss', 'per_agent')
+    """
     algo = cfg.algo
     action_dim = env.full_action_spec["agents", "action"].shape[-1]
     actor, explore = make_actor(
@@ -107,6 +125,13 @@ def evaluate_policy(policy, env: AGVEnv, *, episodes: int, seed: int) -> dict[st
 
     ``env`` must have ``terminate_on_completion=False`` so that each world runs
     exactly one ``max_steps`` episode; worlds are run in chunks of ``env.num_envs``.
+
+    Examples:
+        >>> from agv_torchrl.baselines import PotentialFieldPolicy
+        >>> env = make_env(Config(), num_envs=50, seed=0, terminate_on_completion=False)
+        >>> m = evaluate_policy(PotentialFieldPolicy(env), env, episodes=100, seed=7)
+        >>> m["coverage"].shape, bool(m["coverage"].mean() > 0.9)
+        (torch.Size([100]), True)
     """
     if env.terminate_on_completion:
         raise ValueError("evaluate_policy needs an env with terminate_on_completion=False")
