@@ -322,7 +322,9 @@ def plot_figures(runs: list[Run], out_dir: Path, *, window: int) -> list[Path]:
                     ]
                 )
                 mu, sd = curves.mean(0), curves.std(0)
-                ax.plot(ep, mu, label=f"{algo} ({len(members)} seed{'s' if len(members) > 1 else ''})")
+                ax.plot(
+                    ep, mu, label=f"{algo} ({len(members)} seed{'s' if len(members) > 1 else ''})"
+                )
                 ax.fill_between(ep, mu - sd, mu + sd, alpha=0.2)
         titles = ("average reward", "collisions per AGV-step", "target coverage")
         for ax, title in zip(axes, titles, strict=True):
