@@ -17,10 +17,14 @@ hydra:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.runtime.choices.algo}_${hydra.runtime.choices.env}_seed${seed}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
-    # one directory per job: every swept key but env and algo appears in its name
+    # one directory per job: ENV/ALGO/<the other overrides>, e.g. dual_agv/maddpg/buffer=rank,seed=0
     subdir: ${hydra.runtime.choices.env}/${hydra.runtime.choices.algo}/${hydra.job.override_dirname}
   job:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [env, algo, +experiment, experiment, train.progress, hydra.launcher.n_jobs]
+        # budget and bookkeeping keys stay out of the name (env and algo are in the path)
+        exclude_keys: [env, algo, +experiment, experiment, logger, train.progress,
+                       train.episodes, train.num_envs, train.batch_size, train.learning_starts,
+                       eval.interval, eval.episodes, eval.final_episodes, buffer.capacity,
+                       checkpoint.interval, hydra.launcher.n_jobs]
