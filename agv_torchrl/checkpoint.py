@@ -24,6 +24,19 @@ def save_state(trainer: Trainer, name: str) -> Path:
 
     Files are written to a temporary name and renamed, so a crash mid-write never
     leaves a truncated checkpoint behind.
+
+    Examples:
+        >>> import tempfile
+        >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
+        >>> from agv_torchrl.trainer import Trainer
+        >>> cfg = Config(train=TrainConfig(episodes=4, num_envs=4, progress=False),
+        ...              eval=EvalConfig(interval=0, episodes=4, final_episodes=0))
+        >>> cfg.logger.backend = "none"
+        >>> trainer = Trainer(cfg, tempfile.mkdtemp())
+        >>> save_state(trainer, "start").name
+        'start.pt'
+        >>> sorted(p.name for p in trainer.checkpoint_dir.iterdir())  # no data, no buffer yet
+        ['last.pt', 'start.pt']
     """
     directory = trainer.checkpoint_dir
     directory.mkdir(parents=True, exist_ok=True)
@@ -41,7 +54,7 @@ def save_state(trainer: Trainer, name: str) -> Path:
     path = directory / f"{name}.pt"
     _atomic_save(state, path)
     _atomic_save(state, directory / "last.pt")
-    if trainer.cfg.checkpoint.save_buffer:
+    if trainer.cfg.checkpoint.save_buffer and len(trainer.buffer):  # nothing to keep yet
         tmp = directory / "last_buffer.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         trainer.buffer.dumps(tmp)
@@ -83,6 +96,21 @@ def load_state(trainer: Trainer, path: str | Path) -> dict:
     """Restores networks, targets, optimisers, counters and the buffer into ``trainer``.
 
     Returns the RNG states, which the trainer applies once its collector exists.
+    ``Trainer(cfg)`` with ``cfg.resume`` set calls it.
+
+    Examples:
+        >>> import tempfile
+        >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
+        >>> from agv_torchrl.trainer import Trainer
+        >>> cfg = Config(train=TrainConfig(episodes=4, num_envs=4, progress=False),
+        ...              eval=EvalConfig(interval=0, episodes=4, final_episodes=0))
+        >>> cfg.logger.backend = "none"
+        >>> first = Trainer(cfg, tempfile.mkdtemp())
+        >>> _ = first.train()
+        >>> second = Trainer(cfg, tempfile.mkdtemp())
+        >>> state = load_state(second, first.checkpoint_dir / "last.pt")
+        >>> second.counters["episode"], sorted(k for k in state if k.endswith("rng"))
+        (4, ['buffer_rng', 'env_rng', 'torch_rng'])
     """
     state = _read(path)
     trainer.loss.load_state_dict(state["loss"])

@@ -111,7 +111,13 @@ def _advance(
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
-    """Wraps angles to ``(-pi, pi]``."""
+    """Wraps angles to ``(-pi, pi]``.
+
+    Examples:
+        >>> import math
+        >>> round(wrap_angle(torch.tensor(3 * math.pi / 2)).item(), 4)  # -pi/2
+        -1.5708
+    """
     return torch.atan2(angle.sin(), angle.cos())
 
 
