@@ -135,11 +135,13 @@ class TrainedPolicy:
             ``("agents", "observation")`` and writing ``("agents", "action")``.
         config: the run's :class:`~agv_torchrl.config.Config`.
         counters: episodes, frames and updates at the checkpoint.
+        path: the checkpoint file that was read.
     """
 
     policy: TensorDictModuleBase
     config: Any
     counters: dict
+    path: Path | None = None
 
     def make_env(self, num_envs: int = 1, seed: int = 0, **overrides) -> AGVEnv:
         """The :class:`~agv_torchrl.envs.AGVEnv` the policy was trained on."""
@@ -184,7 +186,7 @@ def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPo
     loss.load_state_dict(state["loss"])
     loss.actor_network_params.to_module(actor)
     policy = _Deterministic(actor)
-    return TrainedPolicy(policy=policy, config=cfg, counters=state["counters"])
+    return TrainedPolicy(policy=policy, config=cfg, counters=state["counters"], path=state["path"])
 
 
 class _Deterministic(TensorDictModuleBase):

@@ -15,7 +15,7 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from agv_torchrl.checkpoint import _read, load_checkpoint
+from agv_torchrl.checkpoint import load_checkpoint
 from agv_torchrl.envs.metrics import summarize
 from agv_torchrl.envs.rendering import render_frames, write_gif
 from agv_torchrl.train import config_dir
@@ -55,8 +55,8 @@ def evaluate_checkpoint(
         raise ValueError(f"episodes={episodes!r}: expected an integer >= 1")
     if gif_episodes < 0:
         raise ValueError(f"gif_episodes={gif_episodes!r}: expected an integer >= 0")
-    state_path = _read(checkpoint)["path"]
-    trained = load_checkpoint(state_path, device=device)
+    trained = load_checkpoint(checkpoint, device=device)
+    state_path = trained.path
     env = trained.make_env(
         num_envs=min(episodes, 1000),
         seed=seed,

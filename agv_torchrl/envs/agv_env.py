@@ -748,17 +748,6 @@ class AGVEnv(EnvBase):
         )
 
     # --------------------------------------------------------------- helpers
-    def state_snapshot(self, world: int = 0) -> dict[str, torch.Tensor]:
-        """A copy of one world's state (positions, headings, targets, obstacles) for rendering."""
-        w = self._world
-        return {
-            "position": w.pos[world].clone(),
-            "heading": w.heading[world].clone(),
-            "target": w.target[world].clone(),
-            "reached": w.reached[world].clone(),
-            "obstacles": w.obstacles[world].clone(),
-            "n_moving_obstacles": torch.tensor(self.n_moving_obstacles),
-        }
 
 
 def _check_int(name: str, value, minimum: int) -> None:
