@@ -43,8 +43,8 @@ def episode_metrics(
 
     Examples:
         >>> from agv_torchrl.envs import AGVEnv
-        >>> env = AGVEnv(num_envs=4, seed=0)
-        >>> m = episode_metrics(env.rollout(25, break_when_any_done=False))
+        >>> env = AGVEnv(num_envs=4, seed=0, terminate_on_completion=False)
+        >>> m = episode_metrics(env.rollout(25, break_when_any_done=False))  # one episode each
         >>> m["coverage"].shape
         torch.Size([4])
         >>> bool(((m["coverage"] >= 0) & (m["coverage"] <= 1)).all())
