@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 from dataclasses import dataclass
@@ -17,6 +18,19 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
+#: the counters of the run when ``last_buffer/`` was written (inside that folder)
+BUFFER_COUNTERS = "agv_counters.json"
+#: config keys a resumed run may change: budget, logging, checkpoints, evaluation,
+#: device (none of them changes what the learner sees)
+RESUMABLE_CHANGES = (
+    "train.episodes",
+    "train.progress",
+    "resume",
+    "device",
+    "logger.",
+    "checkpoint.",
+    "eval.",
+)
 
 
 def save_state(trainer: Trainer, name: str) -> Path:
@@ -58,6 +72,7 @@ def save_state(trainer: Trainer, name: str) -> Path:
         tmp = directory / "last_buffer.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         trainer.buffer.dumps(tmp)
+        (tmp / BUFFER_COUNTERS).write_text(json.dumps(trainer.counters))
         final = directory / "last_buffer"
         shutil.rmtree(final, ignore_errors=True)
         tmp.rename(final)
@@ -85,8 +100,10 @@ def _read(path: str | Path) -> dict:
         )
     state = torch.load(path, map_location="cpu", weights_only=False)
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
+        found = state.get("format_version") if isinstance(state, dict) else None
         raise ValueError(
-            f"{str(path)!r} is not an agv_torchrl checkpoint of format {FORMAT_VERSION}"
+            f"{str(path)!r} is not an agv_torchrl checkpoint of format {FORMAT_VERSION} "
+            f"(found a {type(state).__name__} with format_version={found!r})"
         )
     state["path"] = path
     return state
@@ -113,17 +130,75 @@ def load_state(trainer: Trainer, path: str | Path) -> dict:
         (4, ['buffer_rng', 'env_rng', 'torch_rng'])
     """
     state = _read(path)
+    _check_same_run(state, trainer.cfg.to_dict())
+    buffer_dir = state["path"].parent / "last_buffer"
+    if buffer_dir.is_dir() and (buffer_dir / BUFFER_COUNTERS).is_file():
+        saved = json.loads((buffer_dir / BUFFER_COUNTERS).read_text())
+        if saved["episode"] != state["counters"]["episode"]:
+            raise ValueError(
+                f"{str(state['path'])!r} is from episode {state['counters']['episode']}, but "
+                f"the replay buffer beside it ({buffer_dir}) is from episode {saved['episode']}: "
+                f"only the latest buffer is kept, so resume from "
+                f"{state['path'].parent / 'last.pt'} (or load this one's policy with "
+                "load_checkpoint)"
+            )
     trainer.loss.load_state_dict(state["loss"])
     trainer.optim_actor.load_state_dict(state["optim_actor"])
     trainer.optim_critic.load_state_dict(state["optim_critic"])
     trainer.counters.update(state["counters"])
     trainer.buffer_rng.set_state(state["buffer_rng"])
-    buffer_dir = state["path"].parent / "last_buffer"
     if buffer_dir.is_dir():
         trainer.buffer.loads(buffer_dir)
     else:
         log.warning("no replay buffer next to %s: resuming with an empty buffer", state["path"])
     return state
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict:
+    flat = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat |= _flatten(value, f"{prefix}{key}.")
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _check_same_run(state: dict, config: dict) -> None:
+    """Refuses to resume a checkpoint under a config that would change the learner."""
+    from agv_torchrl.config import config_from_dict
+
+    # through the schema, so keys added since the checkpoint was written get their defaults
+    before, now = _flatten(config_from_dict(state["config"]).to_dict()), _flatten(config)
+    differ = sorted(
+        key
+        for key in before.keys() | now.keys()
+        if before.get(key) != now.get(key) and not key.startswith(RESUMABLE_CHANGES)
+    )
+    if differ:
+        changes = ", ".join(f"{k}={before.get(k)!r} (now {now.get(k)!r})" for k in differ)
+        overrides = run_dir_of(state["path"]) / ".hydra" / "overrides.yaml"
+        hint = f"; the original overrides are in {overrides}" if overrides.is_file() else ""
+        raise ValueError(
+            f"cannot resume {str(state['path'])!r}: it was trained with {changes}. Repeat the "
+            f"original command line and add resume=...{hint} (only {', '.join(RESUMABLE_CHANGES)}"
+            " may change)"
+        )
+
+
+def run_dir_of(checkpoint: str | Path) -> Path:
+    """The run directory a checkpoint (a ``.pt`` file or a run directory) belongs to.
+
+    Examples:
+        >>> run_dir_of("outputs/run/checkpoints/last.pt").as_posix()
+        'outputs/run'
+        >>> run_dir_of("models/best.pt").as_posix()  # not inside a run: its own folder
+        'models'
+    """
+    path = Path(checkpoint)
+    if path.suffix == ".pt":
+        path = path.parent
+    return path.parent if path.name == "checkpoints" else path
 
 
 @dataclass
@@ -143,11 +218,29 @@ class TrainedPolicy:
     counters: dict
     path: Path | None = None
 
-    def make_env(self, num_envs: int = 1, seed: int = 0, **overrides) -> AGVEnv:
-        """The :class:`~agv_torchrl.envs.AGVEnv` the policy was trained on."""
+    def make_env(
+        self,
+        num_envs: int = 1,
+        seed: int = 0,
+        *,
+        terminate_on_completion: bool = False,
+        **overrides,
+    ) -> AGVEnv:
+        """The :class:`~agv_torchrl.envs.AGVEnv` the policy was trained on.
+
+        As in training and evaluation, episodes last ``max_steps`` steps whether
+        or not every AGV has parked (``terminate_on_completion=False``), so
+        ``env.rollout(env.max_steps, policy)`` gives whole episodes.
+        """
         from agv_torchrl.trainer import make_env
 
-        return make_env(self.config, num_envs=num_envs, seed=seed, **overrides)
+        return make_env(
+            self.config,
+            num_envs=num_envs,
+            seed=seed,
+            terminate_on_completion=terminate_on_completion,
+            **overrides,
+        )
 
 
 def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPolicy:

@@ -1,8 +1,10 @@
 """Structured config: the dataclass schema behind ``conf/`` (Hydra's ConfigStore).
 
-Field names equal the constructor arguments of the components they feed.
-Validation lives in ``__post_init__``; it runs when the entry points turn the
-composed config into these objects (``OmegaConf.to_object``), before any work.
+Field names equal the constructor arguments of the components they feed (the
+beta schedule keys ``buffer.beta_end`` and ``buffer.beta_anneal_episodes`` are
+the trainer's). Validation lives in ``__post_init__``; it runs when the entry
+points turn the composed config into these objects (``OmegaConf.to_object``),
+before any work.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from agv_torchrl.modules.distributions import GRADIENTS
 from agv_torchrl.objectives.maddpg import ACTOR_UPDATES
 
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
+WANDB_MODES = ("offline", "online")
 ALGORITHMS = ("ddpg", "ddpg_per", "maddpg", "maddpg_per")
 
 
@@ -40,7 +43,11 @@ class EnvConfig:
         >>> EnvConfig(n_agents=0)
         Traceback (most recent call last):
         ...
-        ValueError: env.n_agents=0: expected an integer >= 1"""
+        ValueError: env.n_agents=0: expected an integer >= 1
+        >>> EnvConfig(goal_radius=-1.0)  # every AGVEnv check, with the env. prefix
+        Traceback (most recent call last):
+        ...
+        ValueError: env.goal_radius=-1.0: expected a finite number > 0"""
 
     n_agents: int = 2
     n_obstacles: int = 2
@@ -59,6 +66,11 @@ class EnvConfig:
     obstacle_clearance: float = 0.3
     obstacles_on_path: bool = True
     obstacle_speed: float = 0.1
+    max_target_bearing: float = math.pi / 2
+    min_separation: float = 0.2
+    wheelbase: float = 0.25
+    max_steering: float = math.pi / 4
+    n_observed_obstacles: int | None = None
     arrival_reward: float = 100.0
     distance_weight: float = 1.0
     pre_arrival_radius: float = 2.0
@@ -77,6 +89,12 @@ class EnvConfig:
             raise ValueError(f"env.max_steps={self.max_steps!r}: expected an integer >= 1")
         _choice("env.kinematics", self.kinematics, KINEMATICS)
         _positive("env.dt", self.dt)
+        from agv_torchrl.envs import AGVEnv
+
+        try:  # the environment's own checks (a 1-world CPU env is ~3 ms)
+            AGVEnv(num_envs=1, **asdict(self))
+        except ValueError as err:
+            raise ValueError(f"env.{err}") from None
 
 
 @dataclass
@@ -118,10 +136,10 @@ class AlgoConfig:
                 f"algo.num_cells={self.num_cells!r}, algo.depth={self.depth!r}: expected "
                 "num_cells >= 1 and depth >= 0"
             )
-        if self.noise_sigma < 0 or self.logit_penalty < 0:
+        if not (0 <= self.noise_sigma < math.inf and 0 <= self.logit_penalty < math.inf):
             raise ValueError(
                 f"algo.noise_sigma={self.noise_sigma!r}, algo.logit_penalty="
-                f"{self.logit_penalty!r}: expected values >= 0"
+                f"{self.logit_penalty!r}: expected finite values >= 0"
             )
 
 
@@ -153,16 +171,18 @@ class BufferConfig:
             )
         if self.capacity < 1:
             raise ValueError(f"buffer.capacity={self.capacity!r}: expected an integer >= 1")
-        if self.alpha < 0 or self.beta < 0:
+        if not (0 <= self.alpha < math.inf and 0 <= self.beta < math.inf):
             raise ValueError(
-                f"buffer.alpha={self.alpha!r}, buffer.beta={self.beta!r}: expected values >= 0"
+                f"buffer.alpha={self.alpha!r}, buffer.beta={self.beta!r}: expected finite values >= 0"
             )
         if not 0 <= self.offset <= 1:
             raise ValueError(f"buffer.offset={self.offset!r}: expected a value in [0, 1]")
-        if self.beta_anneal_episodes < 0 or self.beta_end < 0:
+        if not 0 <= self.eps < math.inf:
+            raise ValueError(f"buffer.eps={self.eps!r}: expected a finite number >= 0")
+        if not (self.beta_anneal_episodes >= 0 and 0 <= self.beta_end < math.inf):
             raise ValueError(
                 f"buffer.beta_anneal_episodes={self.beta_anneal_episodes!r}, buffer.beta_end="
-                f"{self.beta_end!r}: expected values >= 0 (0 episodes: constant beta)"
+                f"{self.beta_end!r}: expected finite values >= 0 (0 episodes: constant beta)"
             )
 
     def beta_at(self, episode: int) -> float:
@@ -246,6 +266,9 @@ class EvalConfig:
                 f"eval.final_episodes={self.final_episodes!r}: expected >= 0 (0: no final "
                 "evaluation)"
             )
+        for name in ("seed", "final_seed"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"eval.{name}={getattr(self, name)!r}: expected an integer >= 0")
 
 
 @dataclass
@@ -280,6 +303,7 @@ class LoggerConfig:
 
     def __post_init__(self) -> None:
         _choice("logger.backend", self.backend, LOGGERS)
+        _choice("logger.wandb_mode", self.wandb_mode, WANDB_MODES)
 
 
 @dataclass

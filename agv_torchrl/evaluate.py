@@ -15,13 +15,27 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
-from agv_torchrl.checkpoint import load_checkpoint
+from agv_torchrl.checkpoint import load_checkpoint, run_dir_of
 from agv_torchrl.envs.metrics import summarize
 from agv_torchrl.envs.rendering import render_frames, write_gif
 from agv_torchrl.train import config_dir
 from agv_torchrl.trainer import evaluate_policy
 
 log = logging.getLogger("agv_torchrl.evaluate")
+
+
+def default_out_dir(checkpoint: str | Path, seed: int, episodes: int) -> Path:
+    """Where ``agv-eval`` writes without ``out_dir``: beside the run's own ``eval.json``.
+
+    One folder per checkpoint, seed and episode count, so re-evaluating never
+    replaces the final evaluation that training wrote (which ``agv-report`` reads).
+
+    Examples:
+        >>> default_out_dir("runs/a/checkpoints/last.pt", 7, 100).as_posix()
+        'runs/a/evaluations/last_seed7_episodes100'
+    """
+    stem = Path(checkpoint).stem
+    return run_dir_of(checkpoint) / "evaluations" / f"{stem}_seed{seed}_episodes{episodes}"
 
 
 def evaluate_checkpoint(
@@ -35,8 +49,18 @@ def evaluate_checkpoint(
 ) -> dict:
     """Evaluates a checkpoint on ``episodes`` held-out worlds; writes ``eval.json`` (and a GIF).
 
+    Args:
+        checkpoint: a ``.pt`` file written by ``agv-train``, or its run directory.
+        episodes: held-out evaluation episodes (one world each).
+        seed: the evaluation worlds' seed.
+        gif_episodes: episodes drawn into ``eval.gif`` (0: no GIF).
+        out_dir: where ``eval.json`` and ``eval.gif`` go (default:
+            :func:`default_out_dir`, inside the run).
+        device: where the policy and the worlds run (default: the run's device).
+
     Returns:
-        The summary: mean and 95% half-width of reward, coverage, collision rate.
+        The summary: mean and 95% half-width of reward, coverage, collision rate,
+        and ``out_dir``.
 
     Examples:
         >>> import tempfile
@@ -71,8 +95,9 @@ def evaluate_checkpoint(
         n_agents=trained.config.env.n_agents,
         train_episodes=trained.counters["episode"],
     )
-    out = Path(out_dir) if out_dir is not None else state_path.parent.parent
+    out = Path(out_dir) if out_dir is not None else default_out_dir(state_path, seed, episodes)
     out.mkdir(parents=True, exist_ok=True)
+    summary["out_dir"] = str(out)
     (out / "eval.json").write_text(json.dumps(summary, indent=2))
     if gif_episodes:
         gif_env = trained.make_env(num_envs=gif_episodes, seed=seed, terminate_on_completion=False)
@@ -110,12 +135,7 @@ def main(cfg: DictConfig) -> dict:
             summary[f"{name}_ci95"],
             summary["episodes"],
         )
-    log.info(
-        "wrote %s",
-        Path(summary["checkpoint"]).parent.parent / "eval.json"
-        if cfg.out_dir is None
-        else Path(cfg.out_dir) / "eval.json",
-    )
+    log.info("wrote %s", Path(summary["out_dir"]) / "eval.json")
     return summary
 
 

@@ -223,6 +223,18 @@ def find_runs(sweep: Path) -> list[Run]:
         final = path / "eval.json"
         if final.is_file():
             run.final_eval = json.loads(final.read_text())
+            expected = {
+                "train_episodes": int(cfg.train.episodes),
+                "episodes": int(cfg.eval.final_episodes),
+                "seed": int(cfg.eval.final_seed),
+            }
+            found = {k: run.final_eval.get(k) for k in expected}
+            if found != expected:  # e.g. replaced by another evaluation: not Table 4's
+                run.final_eval = None
+                run.problems.append(
+                    f"eval.json is not the run's final evaluation (found {found}, expected "
+                    f"{expected})"
+                )
         else:
             run.problems.append("no eval.json (crashed or unfinished)")
         runs.append(run)
@@ -358,10 +370,17 @@ def write_report(
     runs = find_runs(sweep)
     # a run without its final evaluation is unfinished (or crashed): listed, not counted
     usable = [r for r in runs if r.metrics is not None and r.final_eval is not None]
-    if not usable:
+    if not runs:
         raise ValueError(
             f"no runs in {str(sweep)!r}: expected run directories (from agv-train -m) with "
             ".hydra/config.yaml and metrics.csv"
+        )
+    if not usable:
+        problems = "; ".join(f"{r.path.name}: {', '.join(r.problems)}" for r in runs[:5])
+        raise ValueError(
+            f"{len(runs)} run directories in {str(sweep)!r}, but none is complete ({problems}"
+            f"{', ...' if len(runs) > 5 else ''}): a run is complete when it has metrics.csv "
+            "and the final evaluation eval.json (eval.final_episodes > 0)"
         )
     table3, table4 = build_tables(usable, window=window, band=band, final_fraction=final_fraction)
     for name, rows in (("table3.csv", table3), ("table4.csv", table4)):

@@ -5,6 +5,7 @@ Examples (shell)::
     agv-train                                   # dual AGV, MADDPG-per
     agv-train env=single_agv algo=ddpg train.episodes=5000
     agv-train -m algo=ddpg,ddpg_per,maddpg,maddpg_per env=single_agv,dual_agv seed=0,1
+    agv-train <the original overrides> resume=RUN/checkpoints/last.pt   # continues RUN
 """
 
 from __future__ import annotations
@@ -58,6 +59,11 @@ def main(cfg: DictConfig) -> dict:
 
     config = to_config(cfg)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if config.resume:  # a resumed run goes on in its own directory (metrics.csv continues)
+        from agv_torchrl.checkpoint import run_dir_of
+
+        run_dir = run_dir_of(config.resume)
+        log.info("resuming %s in %s", config.resume, run_dir)
     summary = Trainer(config, run_dir).train()
     log.info(
         "done: %d episodes, reward %.2f, eval coverage %s, eval collision rate %s",

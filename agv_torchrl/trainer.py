@@ -228,6 +228,7 @@ class Trainer:
         resumed = None
         if cfg.resume:
             resumed = load_state(self, cfg.resume)
+            self._drop_metrics_after(self.counters["episode"])
         self.collector = Collector(
             self.env,
             self.explore,
@@ -271,6 +272,22 @@ class Trainer:
             project=self.cfg.logger.project,
             offline=self.cfg.logger.wandb_mode == "offline",
         )
+
+    def _drop_metrics_after(self, episode: int) -> None:
+        """Rows a crashed run logged after its last checkpoint are redone on resume."""
+        if not self.metrics_path.exists():
+            return
+        with self.metrics_path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        kept = [r for r in rows if int(float(r["episode"])) <= episode]
+        if len(kept) < len(rows):
+            log.info(
+                "metrics.csv: dropping %d rows after episode %d", len(rows) - len(kept), episode
+            )
+            with self.metrics_path.open("w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+                writer.writeheader()
+                writer.writerows({k: r.get(k, "") for k in METRIC_COLUMNS} for r in kept)
 
     def _write_row(self, row: dict) -> None:
         new = not self.metrics_path.exists()

@@ -92,6 +92,11 @@ def from_sweep(sweep: Path, results: Path) -> None:
 
     from agv_torchrl.config import config_from_dict
 
+    recorded = set()
+    if results.is_file():  # a sweep summarised again adds only the runs not yet recorded
+        for line in results.read_text().splitlines():
+            old = json.loads(line)
+            recorded.add((old["setup"], old["algo"], old["seed"], old["command"]))
     for cfg_path in sorted(sweep.rglob(".hydra/config.yaml")):
         run_dir = cfg_path.parent.parent
         if not (run_dir / "eval.json").is_file():
@@ -107,6 +112,9 @@ def from_sweep(sweep: Path, results: Path) -> None:
             command=f"agv-train -m +experiment=paper_{setup} algo={cfg.algo.name} "
             f"seed={cfg.seed}; python benchmarks/learning.py --from-sweep {sweep}",
         )
+        if (rec["setup"], rec["algo"], rec["seed"], rec["command"]) in recorded:
+            print(f"skipping {run_dir}: already in {results.name}")
+            continue
         with results.open("a") as f:
             f.write(json.dumps(rec) + "\n")
         print(json.dumps({k: rec[k] for k in ("setup", "algo", "seed", "wall_s", "eval")}))

@@ -4,7 +4,7 @@ Runs the default trainer (dual AGV, MADDPG-per, the paper's hyperparameters) for
 a short budget with learning from the first batch, reads the trainer's own
 timings (collection, buffer sampling, learning, priority updates, evaluation)
 and reports per-frame and per-update costs, plus the projected wall time of the
-30000-episode run (7500 updates of batch 1024 over 750000 frames) from those
+30000-episode run (about 7250 updates of batch 1024 over 750000 frames) from those
 costs. ``--full`` runs the 30000 episodes instead and reports the measured time.
 
     python benchmarks/train_speed.py               # ~1-2 minutes

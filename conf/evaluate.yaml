@@ -3,7 +3,7 @@ checkpoint: ???        # a .pt file written by agv-train, or its run directory
 episodes: 1000         # held-out evaluation episodes
 seed: 2_000_003        # evaluation worlds; disjoint from training (seed) and periodic eval (eval.seed)
 gif_episodes: 3        # episodes drawn into eval.gif (0: no GIF)
-out_dir: null          # where eval.json and eval.gif go (default: the checkpoint's run directory)
+out_dir: null          # where eval.json and eval.gif go (default: RUN/evaluations/<checkpoint>_seed<seed>_episodes<episodes>)
 device: null           # default: the run's device
 
 hydra:

@@ -183,6 +183,24 @@ class TestSignals:
         state = torch.load(tmp_path / "run" / "checkpoints" / "interrupted.pt", weights_only=False)
         assert 0 < state["counters"]["episode"] < 4000
         assert (tmp_path / "run" / "checkpoints" / "last_buffer").is_dir()
+        # the same command plus resume= goes on in the interrupted run's directory
+        until = state["counters"]["episode"] + 8
+        out = _run(
+            [a for a in args if not a.startswith(("train.episodes", "hydra.run.dir"))]
+            + [
+                f"train.episodes={until}",
+                f"resume={tmp_path}/run/checkpoints/interrupted.pt",
+                f"hydra.run.dir={tmp_path}/resumed",
+            ],
+            cwd=tmp_path,
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert not (tmp_path / "resumed" / "metrics.csv").exists()
+        rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+        assert rows[-1].split(",")[0] == str(until)
+        assert (tmp_path / "run" / "eval.json").is_file()
+        wrong_seed = _run([*args, "seed=5", f"resume={tmp_path}/run/checkpoints/last.pt"], tmp_path)
+        assert wrong_seed.returncode != 0 and "seed=0 (now 5)" in wrong_seed.stderr
 
 
 class TestSchemaMatchesComponents:

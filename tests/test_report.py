@@ -118,3 +118,12 @@ class TestReport:
             main([str(tmp_path)])
         assert exit_info.value.code == 2
         assert "no runs" in capsys.readouterr().err
+
+    def test_an_eval_json_from_another_evaluation_is_not_table_4(self, sweep, tmp_path):
+        copy = tmp_path / "sweep"
+        shutil.copytree(sweep / "single_agv" / "ddpg" / "seed0", copy / "ddpg" / "seed0")
+        final = copy / "ddpg" / "seed0" / "eval.json"
+        summary = json.loads(final.read_text())
+        final.write_text(json.dumps(summary | {"episodes": 16, "seed": 7}))  # agv-eval's, say
+        with pytest.raises(ValueError, match="none is complete .*not the run's final evaluation"):
+            write_report(copy, window=4)

@@ -1,4 +1,5 @@
 import csv
+import json
 import math
 
 import pytest
@@ -6,7 +7,7 @@ import torch
 
 from agv_torchrl.checkpoint import load_checkpoint
 from agv_torchrl.evaluate import evaluate_checkpoint
-from agv_torchrl.trainer import NonFiniteLossError, Trainer
+from agv_torchrl.trainer import METRIC_COLUMNS, NonFiniteLossError, Trainer
 
 ALGOS = {
     "ddpg": {"centralised": False},
@@ -96,6 +97,38 @@ class TestTrainer:
             assert torch.equal(a[key], b[key]), key
         assert resumed.counters["updates"] == full.counters["updates"]
 
+    def test_resume_under_another_config_is_refused(self, tiny_config, tmp_path):
+        Trainer(tiny_config(train={"episodes": 8}), tmp_path / "run").train()
+        cfg = tiny_config(train={"episodes": 16})
+        cfg.seed, cfg.buffer.sampler = 3, "uniform"
+        cfg.resume = str(tmp_path / "run" / "checkpoints" / "last.pt")
+        with pytest.raises(ValueError, match=r"buffer.sampler='rank' \(now 'uniform'\), seed=0"):
+            Trainer(cfg, tmp_path / "run")
+        cfg.seed, cfg.buffer.sampler = 0, "rank"  # budget, logging and eval may change
+        cfg.logger.backend, cfg.eval.interval = "none", 0
+        assert Trainer(cfg, tmp_path / "run").counters["episode"] == 8
+
+    def test_resume_from_an_older_checkpoint_than_the_buffer_is_refused(
+        self, tiny_config, tmp_path
+    ):
+        cfg = tiny_config(train={"episodes": 16}, checkpoint={"interval": 8})
+        Trainer(cfg, tmp_path).train()
+        cfg.resume = str(tmp_path / "checkpoints" / "episode_8.pt")
+        with pytest.raises(ValueError, match="from episode 8, but the replay buffer .* episode 16"):
+            Trainer(cfg, tmp_path)
+
+    def test_resume_drops_the_metrics_logged_after_the_checkpoint(self, tiny_config, tmp_path):
+        cfg = tiny_config(train={"episodes": 8})
+        Trainer(cfg, tmp_path).train()
+        with (tmp_path / "metrics.csv").open("a") as f:  # a crash after logging episode 12
+            f.write("12" + "," * (len(METRIC_COLUMNS) - 1) + "\n")
+        cfg = tiny_config(train={"episodes": 16})
+        cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
+        Trainer(cfg, tmp_path).train()
+        with (tmp_path / "metrics.csv").open() as f:
+            episodes = [int(row["episode"]) for row in csv.DictReader(f)]
+        assert episodes == sorted(set(episodes)) and episodes[-1] == 16
+
     def test_non_finite_loss_stops_and_keeps_the_checkpoint(self, tiny_config, tmp_path):
         trainer = Trainer(tiny_config(train={"episodes": 16}), tmp_path)
         original = trainer.loss.forward
@@ -128,7 +161,11 @@ class TestEvaluate:
         assert summary["episodes"] == 30
         for name in ("coverage", "collision_rate", "reward"):
             assert math.isfinite(summary[name]) and summary[f"{name}_ci95"] >= 0
-        assert (tmp_path / "eval.json").is_file() and (tmp_path / "eval.gif").is_file()
+        out = tmp_path / "evaluations" / "last_seed5_episodes30"
+        assert summary["out_dir"] == str(out)
+        assert (out / "eval.json").is_file() and (out / "eval.gif").is_file()
+        final = json.loads((tmp_path / "eval.json").read_text())  # training's own, untouched
+        assert final["episodes"] == tiny_config().eval.final_episodes
         again = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=0)
         assert again["coverage"] == summary["coverage"]  # deterministic on fixed seeds
 
@@ -154,7 +191,9 @@ class TestEvaluate:
             timeout=300,
         )
         assert out.returncode == 0, out.stderr[-2000:]
-        summary = json.loads((tmp_path / "eval.json").read_text())
+        summary = json.loads(
+            (tmp_path / "evaluations" / "last_seed3_episodes20" / "eval.json").read_text()
+        )
         assert summary["episodes"] == 20 and summary["seed"] == 3
         assert "coverage" in out.stdout and "95% CI" in out.stdout
         missing = subprocess.run(

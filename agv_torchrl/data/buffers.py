@@ -46,8 +46,10 @@ def make_replay_buffer(
             alone: the paper's DDPG-per; rank sampler only).
         priority_key: where the loss writes the priorities.
         device: storage device.
-        generator: the sampler's random generator (``None``: torch's and numpy's
-            global ones; pass one to make sampling reproducible and checkpointable).
+        generator: the sampler's random generator (``None``: the global ones,
+            torch's for the uniform and rank samplers, numpy's for TorchRL's
+            ``PrioritizedSampler``; pass one to make sampling reproducible and
+            checkpointable).
 
     Examples:
         >>> rb = make_replay_buffer("rank", capacity=100, batch_size=8)

@@ -902,11 +902,19 @@ class RankPrioritizedSampler(PrioritizedSampler):
         Raises:
             ValueError: if a priority is NaN, infinite or negative, or the
                 shapes of ``index`` and ``priority`` do not match.
-            IndexError: if an index is outside ``[0, max_capacity)``.
+            IndexError: if an index is outside ``[0, max_capacity)`` (other
+                than ``-1``).
         """
         idx = self._flat_index(index, storage)
         n = idx.shape[0]
         value = self._priority_values(priority, n)
+        if (idx < -1).any():
+            bad = idx[idx < -1]
+            raise IndexError(
+                f"index {int(bad[0])} is out of range for a sampler of max_capacity="
+                f"{self._max_capacity} (indices are 0..{self._max_capacity - 1}; -1 means "
+                "'no write' and is skipped)"
+            )
         keep = idx >= 0
         if not keep.all():
             idx, value = idx[keep], value[keep]

@@ -90,8 +90,8 @@ class AGVEnv(EnvBase):
     velocity) bounded by the table's extremes.
 
     **Observation space.** ``("agents", "observation")`` ``[*B, n, obs_dim]``,
-    all relative quantities in the AGV's own frame (Eq. 2-6): own position,
-    heading (cos, sin) and speed (and steering angle for the bicycle), the
+    the AGV's own world-frame position, heading (cos, sin) and speed (and
+    steering angle for the bicycle); then, in the AGV's own frame (Eq. 2-6), the
     target (ego x, ego y, distance), the obstacles sorted by distance (ego x,
     ego y, distance each), the other AGVs in turn after it (``i + 1, i + 2, ...``
     mod ``n``; ego x, ego y, distance each), and whether the AGV is parked.
@@ -263,14 +263,20 @@ class AGVEnv(EnvBase):
                 f"action_table of shape {tuple(table.shape)}: expected [A, 2] rows of "
                 "(speed, angular velocity)"
             )
-        if not torch.isfinite(table).all() or (table[:, 0] < 0).any():
-            raise ValueError("action_table: expected finite rows with speed >= 0")
+        bad = ~torch.isfinite(table).all(-1) | (table[:, 0] < 0)
+        if bad.any():
+            row = int(bad.nonzero()[0])
+            raise ValueError(
+                f"action_table row {row} = {table[row].tolist()}: expected finite "
+                "(speed >= 0, angular velocity) values"
+            )
         self._max_speed = float(table[:, 0].max())
         self._max_angular_speed = float(table[:, 1].abs().max())
         if self._max_speed <= 0 or self._max_angular_speed <= 0:
             raise ValueError(
-                "action_table: expected at least one row with speed > 0 and one with "
-                "angular velocity != 0"
+                f"action_table with top speed {self._max_speed!r} and top angular velocity "
+                f"{self._max_angular_speed!r}: expected at least one row with speed > 0 and "
+                "one with angular velocity != 0"
             )
         travel_time = reach_margin * max_steps * dt
         if min_target_distance / self._max_speed > travel_time:

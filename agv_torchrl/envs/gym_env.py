@@ -51,7 +51,11 @@ class AGVGymEnv(gym.Env):
         fixed = {"num_envs", "n_agents", "continuous_actions", "categorical_actions"}
         clash = fixed & set(kwargs)
         if clash:
-            raise ValueError(f"{sorted(clash)}: fixed by the single-AGV Gymnasium face")
+            raise ValueError(
+                f"{sorted(clash)}: fixed by the single-AGV Gymnasium face (num_envs=1, "
+                "n_agents=1, categorical_actions=True, continuous_actions=False); use "
+                "agv_torchrl.envs.AGVEnv for other values"
+            )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
         self.render_mode = render_mode
@@ -65,6 +69,12 @@ class AGVGymEnv(gym.Env):
         self._td: TensorDict | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Starts an episode (new target and obstacles); ``seed`` reseeds the world.
+
+        Returns:
+            ``(observation, info)``: the ego-frame observation ``[obs_dim]`` and
+            the ground truth (distance to target, collisions, ...).
+        """
         super().reset(seed=seed)
         if seed is not None:
             self.core.set_seed(seed)
@@ -75,6 +85,12 @@ class AGVGymEnv(gym.Env):
         return self._obs(self._td), self._info(self._td)
 
     def step(self, action):
+        """Applies row ``action`` of the action table for one ``dt``.
+
+        Returns:
+            ``(observation, reward, terminated, truncated, info)``: terminated when
+            the AGV has parked on its target, truncated after ``max_steps``.
+        """
         if self._td is None:
             raise RuntimeError("step() called before reset()")
         if not self.action_space.contains(action):
@@ -97,6 +113,10 @@ class AGVGymEnv(gym.Env):
         )
 
     def render(self):
+        """The latest frame of the episode, an RGB array (``render_mode="rgb_array"``).
+
+        Returns None in any other render mode, as Gymnasium expects.
+        """
         if self.render_mode != "rgb_array" or not self._history:
             return None  # gymnasium's convention when no frame can be drawn
         # the reset entry and the steps differ in their other keys: keep what is drawn

@@ -48,7 +48,8 @@ def make_actor(
         share_params: one network for all AGVs (else one per AGV).
         num_cells: hidden width.
         depth: number of hidden layers.
-        temperature: Gumbel-softmax temperature.
+        temperature: Gumbel-softmax temperature (unused with
+            ``gradient="pass_through"``).
         gradient: ``"gumbel"`` (straight-through Gumbel-softmax) or ``"pass_through"``.
         noise_sigma: exploration noise of the continuous actor.
         observation_key: where the observation is read.

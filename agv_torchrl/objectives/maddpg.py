@@ -116,6 +116,12 @@ class MADDPGLoss(DDPGLoss):
         return (loss * weights).sum() / (weights.sum() * loss.shape[-1])
 
     def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """The critics' TD loss (Eq. 14), importance-weighted; writes the priorities.
+
+        Side effect: ``|Q_i - y_i|`` per AGV is written in place into
+        ``tensordict[tensor_keys.priority]`` (default ``("agents", "td_error")``),
+        where the trainer (or ``update_tensordict_priority``) reads it.
+        """
         td_copy = tensordict.select(*self.value_network.in_keys, strict=False).detach()
         with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
             self.value_network(td_copy)
@@ -130,6 +136,7 @@ class MADDPGLoss(DDPGLoss):
         return loss, {"td_error": delta.abs().mean(), "pred_value": predicted.detach().mean()}
 
     def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """The actors' loss ``-Q`` (Eq. 13) by :attr:`actor_update`, plus the logit penalty."""
         td_copy = tensordict.select(
             *self.actor_in_keys, *self.value_exclusive_keys, strict=False
         ).detach()
@@ -177,6 +184,7 @@ class MADDPGLoss(DDPGLoss):
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """``loss_actor``, ``loss_value`` and diagnostics (``td_error``, ``pred_value``)."""
         loss_value, metadata = self.loss_value(tensordict)
         loss_actor, metadata_actor = self.loss_actor(tensordict)
         return TensorDict(

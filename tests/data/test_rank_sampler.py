@@ -643,6 +643,11 @@ class TestRankPrioritizedSampler:
             sampler.update_priority(torch.tensor([0, 1, 2]), torch.rand(2))
         sampler.update_priority(torch.tensor([-1, 2]), torch.tensor([4.0, 1.0]))  # -1: skipped
         assert sampler.size == 1
+        with pytest.raises(
+            IndexError, match="index -2 is out of range"
+        ):  # not Python's "from the end"
+            sampler.update_priority(torch.tensor([-2]), torch.tensor([1.0]))
+        assert sampler.size == 1
 
     def test_sampling_an_empty_buffer(self):
         sampler = RankPrioritizedSampler(5)
