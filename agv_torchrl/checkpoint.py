@@ -65,17 +65,25 @@ def save_state(trainer: Trainer, name: str) -> Path:
         "env_rng": trainer.env.rng.get_state(),
         "buffer_rng": trainer.buffer_rng.get_state(),
     }
+    # the buffer (large: a disk-full error is likely there) is written first, so a
+    # failure leaves the previous last.pt and last_buffer/ in place, still a pair
+    tmp = directory / "last_buffer.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    keep_buffer = trainer.cfg.checkpoint.save_buffer and len(trainer.buffer)  # else nothing yet
+    if keep_buffer:
+        try:
+            trainer.buffer.dumps(tmp)
+            (tmp / BUFFER_COUNTERS).write_text(json.dumps(trainer.counters))
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
     path = directory / f"{name}.pt"
     _atomic_save(state, path)
-    _atomic_save(state, directory / "last.pt")
-    if trainer.cfg.checkpoint.save_buffer and len(trainer.buffer):  # nothing to keep yet
-        tmp = directory / "last_buffer.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        trainer.buffer.dumps(tmp)
-        (tmp / BUFFER_COUNTERS).write_text(json.dumps(trainer.counters))
+    if keep_buffer:
         final = directory / "last_buffer"
         shutil.rmtree(final, ignore_errors=True)
         tmp.rename(final)
+    _atomic_save(state, directory / "last.pt")
     return path
 
 

@@ -1,6 +1,7 @@
 import csv
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -107,6 +108,24 @@ class TestTrainer:
         cfg.seed, cfg.buffer.sampler = 0, "rank"  # budget, logging and eval may change
         cfg.logger.backend, cfg.eval.interval = "none", 0
         assert Trainer(cfg, tmp_path / "run").counters["episode"] == 8
+
+    def test_a_failed_buffer_write_keeps_the_previous_checkpoint_pair(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(train={"episodes": 8}), tmp_path)
+        trainer.train()
+        trainer.counters["episode"] = 12
+
+        def disk_full(path):
+            (Path(path) / "partial").mkdir(parents=True)
+            raise OSError(28, "No space left on device")
+
+        trainer.buffer.dumps = disk_full
+        with pytest.raises(OSError, match="No space left"):
+            trainer.save("episode_12")
+        ckpt = tmp_path / "checkpoints"
+        state = torch.load(ckpt / "last.pt", weights_only=False)
+        assert state["counters"]["episode"] == 8  # last.pt and last_buffer/ still match
+        assert json.loads((ckpt / "last_buffer" / "agv_counters.json").read_text())["episode"] == 8
+        assert not (ckpt / "last_buffer.tmp").exists() and not (ckpt / "episode_12.pt").exists()
 
     def test_resume_from_an_older_checkpoint_than_the_buffer_is_refused(
         self, tiny_config, tmp_path

@@ -71,9 +71,8 @@ class AGVGymEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Starts an episode (new target and obstacles); ``seed`` reseeds the world.
 
-        Returns:
-            ``(observation, info)``: the ego-frame observation ``[obs_dim]`` and
-            the ground truth (distance to target, collisions, ...).
+        Returns ``(observation, info)``: the ego-frame observation ``[obs_dim]``
+        and the ground truth (distance to target, collisions, ...).
         """
         super().reset(seed=seed)
         if seed is not None:
@@ -87,9 +86,8 @@ class AGVGymEnv(gym.Env):
     def step(self, action):
         """Applies row ``action`` of the action table for one ``dt``.
 
-        Returns:
-            ``(observation, reward, terminated, truncated, info)``: terminated when
-            the AGV has parked on its target, truncated after ``max_steps``.
+        Returns ``(observation, reward, terminated, truncated, info)``: terminated
+        when the AGV has parked on its target, truncated after ``max_steps``.
         """
         if self._td is None:
             raise RuntimeError("step() called before reset()")
