@@ -10,7 +10,7 @@ before any work.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
@@ -91,8 +91,11 @@ class EnvConfig:
         _positive("env.dt", self.dt)
         from agv_torchrl.envs import AGVEnv
 
-        try:  # the environment's own checks (a 1-world CPU env is ~3 ms)
-            AGVEnv(num_envs=1, **asdict(self))
+        # the environment's own checks on this schema's fields (a subclass that
+        # adds keys checks those itself); a 1-world CPU env takes ~3 ms
+        own = {f.name: getattr(self, f.name) for f in fields(EnvConfig)}
+        try:
+            AGVEnv(num_envs=1, **own)
         except ValueError as err:
             raise ValueError(f"env.{err}") from None
 
