@@ -14,7 +14,6 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
-from agv_torchrl.envs.dynamics import KINEMATICS
 from agv_torchrl.modules.distributions import GRADIENTS
 from agv_torchrl.objectives.maddpg import ACTOR_UPDATES
 
@@ -80,15 +79,6 @@ class EnvConfig:
     pre_collision_radius: float = 0.15
 
     def __post_init__(self) -> None:
-        if not isinstance(self.n_agents, int) or self.n_agents < 1:
-            raise ValueError(f"env.n_agents={self.n_agents!r}: expected an integer >= 1")
-        for name in ("n_obstacles", "n_moving_obstacles"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"env.{name}={getattr(self, name)!r}: expected an integer >= 0")
-        if self.max_steps < 1:
-            raise ValueError(f"env.max_steps={self.max_steps!r}: expected an integer >= 1")
-        _choice("env.kinematics", self.kinematics, KINEMATICS)
-        _positive("env.dt", self.dt)
         from agv_torchrl.envs import AGVEnv
 
         # the environment's own checks on this schema's fields (a subclass that

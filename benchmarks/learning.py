@@ -104,17 +104,14 @@ def from_sweep(sweep: Path, results: Path) -> None:
             continue
         cfg = config_from_dict(OmegaConf.to_container(OmegaConf.load(cfg_path), resolve=True))
         setup = {1: "single", 2: "dual", 4: "quad"}.get(cfg.env.n_agents, str(cfg.env.n_agents))
-        rec = record_of(
-            run_dir,
-            cfg,
-            setup=setup,
-            wall=None,
-            command=f"agv-train -m +experiment=paper_{setup} algo={cfg.algo.name} "
-            f"seed={cfg.seed}; python benchmarks/learning.py --from-sweep {sweep}",
+        command = (
+            f"agv-train -m +experiment=paper_{setup} algo={cfg.algo.name} "
+            f"seed={cfg.seed}; python benchmarks/learning.py --from-sweep {sweep}"
         )
-        if (rec["setup"], rec["algo"], rec["seed"], rec["command"]) in recorded:
+        if (setup, cfg.algo.name, cfg.seed, command) in recorded:  # before the scripted eval
             print(f"skipping {run_dir}: already in {results.name}")
             continue
+        rec = record_of(run_dir, cfg, setup=setup, wall=None, command=command)
         with results.open("a") as f:
             f.write(json.dumps(rec) + "\n")
         print(json.dumps({k: rec[k] for k in ("setup", "algo", "seed", "wall_s", "eval")}))

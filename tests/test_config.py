@@ -85,6 +85,12 @@ class TestValidation:
             ("buffer=proportional", "agent0"),
             ("logger.backend=mlflow", "logger.backend='mlflow'"),
             ("device=tpu", "device='tpu'"),
+            ("env.goal_radius=-1", "env.goal_radius=-1.0"),  # AGVEnv's own check
+            ("env.wheelbase=0", "env.wheelbase=0"),
+            ("buffer.eps=-1", "buffer.eps=-1.0"),
+            ("buffer.alpha=nan", "buffer.alpha=nan"),
+            ("eval.seed=-3", "eval.seed=-3"),
+            ("logger.wandb_mode=offine", "logger.wandb_mode='offine'"),
         ],
     )
     def test_bad_values_fail_before_any_work(self, override, message):

@@ -79,6 +79,9 @@ class TestTrainer:
         torch.testing.assert_close(
             trained.policy(env.reset())["agents", "action"].sum(-1), torch.ones(3, 2)
         )
+        # as in training, whole 25-step episodes: a rollout does not stop at the first parked world
+        assert env.terminate_on_completion is False
+        assert trained.make_env(terminate_on_completion=True).terminate_on_completion is True
 
     @pytest.mark.parametrize("sampler", ["uniform", "rank", "proportional"])
     def test_resume_equals_an_uninterrupted_run(self, tiny_config, tmp_path, sampler):

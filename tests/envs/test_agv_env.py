@@ -502,6 +502,7 @@ class TestValidation:
             ({"max_target_distance": 0.2}, "max_target_distance=0.2"),
             ({"pre_collision_radius": 0.05}, "pre_collision_radius=0.05"),
             ({"action_table": [[0.5, 0.0, 1.0]]}, "action_table of shape (1, 3)"),
+            ({"action_table": [[0.5, 0.0], [-0.1, 1.0]]}, "action_table row 1 = [-0.1"),
             ({"min_target_distance": 5.0}, "min_target_distance=5.0"),
             ({"arrival_reward": -1.0}, "arrival_reward=-1.0"),
         ],
