@@ -80,6 +80,7 @@ nav:
       - Algorithms and metrics: algorithms.md
       - Configuration: configuration.md
       - Results: results.md
+      - Architecture: architecture.md
   - API reference:
       - Overview: api/index.md
       - agv_torchrl.envs: api/envs.md
@@ -89,4 +90,4 @@ nav:
       - agv_torchrl.baselines: api/baselines.md
       - Training and evaluation: api/training.md
       - Configuration schema: api/config.md
-      - Reports and curves: api/report.md
+      - Reports: api/report.md

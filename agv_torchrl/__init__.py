@@ -2,12 +2,12 @@
 
 import gymnasium as _gym
 
-from agv_torchrl.checkpoint import TrainedPolicy, load_checkpoint
 from agv_torchrl.envs import AGVEnv
+from agv_torchrl.training import TrainedPolicy, Trainer, load_checkpoint
 
 __version__ = "0.1.0"
 
 if "agv_torchrl/AGV-v0" not in _gym.registry:
     _gym.register(id="agv_torchrl/AGV-v0", entry_point="agv_torchrl.envs.gym_env:AGVGymEnv")
 
-__all__ = ["AGVEnv", "TrainedPolicy", "__version__", "load_checkpoint"]
+__all__ = ["AGVEnv", "TrainedPolicy", "Trainer", "__version__", "load_checkpoint"]

@@ -2,20 +2,30 @@
 
 Field names equal the constructor arguments of the components they feed (the
 beta schedule keys ``buffer.beta_end`` and ``buffer.beta_anneal_episodes`` are
-the trainer's). Validation lives in ``__post_init__``; it runs when the entry
-points turn the composed config into these objects (``OmegaConf.to_object``),
-before any work.
+the trainer's). The schemas check the keys that only the trainer reads
+(``train.*``, ``eval.*``, ``checkpoint.*``, ``logger.*``, the run's seed and
+device, the choices of ``algo.*`` and ``buffer.*``) in ``__post_init__``; the
+scenario (``env.*``) is checked by ``AGVEnv`` itself when it is built. The entry
+points call :func:`to_config`, which runs both before any work.
+
+Only :func:`register_configs` and :func:`to_config` touch Hydra or OmegaConf,
+when they are called: importing this module has no side effects.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
+from agv_torchrl.envs.params import AGVEnvParams, scenario_fields
 from agv_torchrl.modules.distributions import GRADIENTS
 from agv_torchrl.objectives.maddpg import ACTOR_UPDATES
+
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
 
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
 WANDB_MODES = ("offline", "online")
@@ -33,61 +43,20 @@ def _choice(name: str, value: Any, allowed: tuple) -> None:
 
 
 @dataclass
-class EnvConfig:
-    """Arguments of :class:`~agv_torchrl.envs.AGVEnv` (scenario, dynamics, reward).
+class EnvConfig(AGVEnvParams):
+    """The ``env.*`` keys: the scenario arguments of :class:`~agv_torchrl.envs.AGVEnv`.
+
+    Every field is an ``AGVEnv`` keyword argument with the env's default
+    (:class:`~agv_torchrl.envs.params.AGVEnvParams`), except ``n_agents``: the
+    package's default scenario has two AGVs. The env checks the values when the
+    trainer builds it; :func:`check_config` does that before any work.
 
     Examples:
-        >>> EnvConfig(n_agents=1).n_agents
-        1
-        >>> EnvConfig(n_agents=0)
-        Traceback (most recent call last):
-        ...
-        ValueError: env.n_agents=0: expected an integer >= 1
-        >>> EnvConfig(goal_radius=-1.0)  # every AGVEnv check, with the env. prefix
-        Traceback (most recent call last):
-        ...
-        ValueError: env.goal_radius=-1.0: expected a finite number > 0"""
+        >>> EnvConfig().n_agents, EnvConfig(n_agents=1).max_steps
+        (2, 25)
+    """
 
     n_agents: int = 2
-    n_obstacles: int = 2
-    n_moving_obstacles: int = 1
-    max_steps: int = 25
-    kinematics: str = "unicycle"
-    dt: float = 0.1
-    continuous_actions: bool = False
-    arena_size: float = 1.0
-    goal_radius: float = 0.1
-    collision_distance: float = 0.07
-    agent_collision_distance: float = 0.07
-    min_target_distance: float = 0.3
-    max_target_distance: float = 0.8
-    reach_margin: float = 0.7
-    obstacle_clearance: float = 0.3
-    obstacles_on_path: bool = True
-    obstacle_speed: float = 0.1
-    max_target_bearing: float = math.pi / 2
-    min_separation: float = 0.2
-    wheelbase: float = 0.25
-    max_steering: float = math.pi / 4
-    n_observed_obstacles: int | None = None
-    arrival_reward: float = 100.0
-    distance_weight: float = 1.0
-    pre_arrival_radius: float = 2.0
-    progress_weight: float = 10.0
-    collision_penalty: float = 10.0
-    proximity_weight: float = 1.0
-    pre_collision_radius: float = 0.15
-
-    def __post_init__(self) -> None:
-        from agv_torchrl.envs import AGVEnv
-
-        # the environment's own checks on this schema's fields (a subclass that
-        # adds keys checks those itself); a 1-world CPU env takes ~3 ms
-        own = {f.name: getattr(self, f.name) for f in fields(EnvConfig)}
-        try:
-            AGVEnv(num_envs=1, **own)
-        except ValueError as err:
-            raise ValueError(f"env.{err}") from None
 
 
 @dataclass
@@ -290,7 +259,7 @@ class LoggerConfig:
         >>> LoggerConfig(backend="tensorboard").backend
         'tensorboard'"""
 
-    backend: str = "csv"
+    backend: str = "none"
     project: str = "agv_torchrl"
     wandb_mode: str = "offline"
 
@@ -327,6 +296,77 @@ class Config:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def config_dir() -> str:
+    """``conf/``: inside the installed package, or at the top of a source checkout.
+
+    Examples:
+        >>> (Path(config_dir()) / "algo" / "maddpg_per.yaml").is_file()
+        True
+    """
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "conf", here.parent / "conf"):
+        if (candidate / "config.yaml").is_file():
+            return str(candidate)
+    raise FileNotFoundError(f"no conf/config.yaml next to {here}: the installation is broken")
+
+
+def to_config(cfg: DictConfig) -> Config:
+    """The composed Hydra config as a checked :class:`Config`.
+
+    The schemas' ``__post_init__`` run, then the scenario is checked by the env
+    itself (:func:`check_env`), so a bad value fails here, before any work.
+
+    Examples:
+        >>> from hydra import compose, initialize_config_dir
+        >>> register_configs()
+        >>> with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        ...     cfg = to_config(compose(config_name="config", overrides=["env=single_agv"]))
+        >>> cfg.env.n_agents, type(cfg).__name__
+        (1, 'Config')
+    """
+    from omegaconf import OmegaConf
+
+    config = OmegaConf.to_object(cfg)
+    check_env(config.env)
+    return config
+
+
+def compose_config(overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """The checked :class:`Config` that ``agv-train <overrides>`` would run.
+
+    Examples:
+        >>> cfg = compose_config(["env=single_agv", "algo=ddpg"])
+        >>> cfg.env.n_agents, cfg.algo.name, cfg.buffer.sampler
+        (1, 'ddpg', 'uniform')
+    """
+    from hydra import compose, initialize_config_dir
+
+    register_configs()
+    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
+        return to_config(compose(config_name="config", overrides=list(overrides)))
+
+
+def check_env(env: EnvConfig) -> None:
+    """Runs ``AGVEnv``'s own checks on the ``env.*`` keys (errors get the ``env.`` prefix).
+
+    A subclass of :class:`EnvConfig` that adds keys for an env of its own has
+    those checked by that env; here only the ``AGVEnv`` arguments are passed.
+
+    Examples:
+        >>> check_env(EnvConfig(n_agents=0))
+        Traceback (most recent call last):
+        ...
+        ValueError: env.n_agents=0: expected an integer >= 1
+    """
+    from agv_torchrl.envs import AGVEnv
+
+    own = {name: getattr(env, name) for name, _, _ in scenario_fields()}
+    try:
+        AGVEnv(num_envs=1, **own)  # a 1-world CPU env: about 3 ms
+    except ValueError as err:
+        raise ValueError(f"env.{err}") from None
 
 
 def register_configs() -> None:

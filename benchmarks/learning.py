@@ -25,14 +25,12 @@ from datetime import date
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_dir
 
+from agv_torchrl.analysis import convergence
 from agv_torchrl.baselines import PotentialFieldPolicy
+from agv_torchrl.config import compose_config
 from agv_torchrl.envs.metrics import summarize
-from agv_torchrl.plotting import read_metrics
-from agv_torchrl.report import convergence
-from agv_torchrl.train import config_dir, to_config
-from agv_torchrl.trainer import Trainer, evaluate_policy, make_env
+from agv_torchrl.training import Trainer, evaluate_policy, make_env, read_metrics
 
 HERE = Path(__file__).resolve().parent
 
@@ -145,8 +143,7 @@ def main() -> None:
             if args.episodes:
                 overrides.append(f"train.episodes={args.episodes}")
             overrides += args.overrides
-            with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-                cfg = to_config(compose(config_name="config", overrides=overrides))
+            cfg = compose_config(overrides)
             tag = "_".join(o.replace("=", "-") for o in args.overrides)
             run_dir = Path(args.out) / f"{args.setup}_{algo}_seed{seed}{'_' + tag if tag else ''}"
             start = time.perf_counter()

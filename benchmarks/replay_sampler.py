@@ -43,7 +43,7 @@ from torchrl.data import (
 )
 
 from agv_torchrl.data import RankPrioritizedSampler
-from agv_torchrl.data.rank_sampler import HAVE_NUMBA
+from agv_torchrl.data.rank import HAVE_NUMBA
 
 logger = logging.getLogger("benchmarks.replay_sampler")
 

@@ -19,10 +19,9 @@ import tempfile
 import time
 
 import torch
-from hydra import compose, initialize_config_dir
 
-from agv_torchrl.train import config_dir, to_config
-from agv_torchrl.trainer import Trainer
+from agv_torchrl.config import compose_config
+from agv_torchrl.training import Trainer
 
 
 def main() -> None:
@@ -43,8 +42,7 @@ def main() -> None:
     ]
     if not args.full:
         overrides.append("train.learning_starts=0")  # measure updates from the first batch
-    with initialize_config_dir(config_dir=config_dir(), version_base="1.3"):
-        cfg = to_config(compose(config_name="config", overrides=overrides))
+    cfg = compose_config(overrides)
     start = time.perf_counter()
     summary = Trainer(cfg, tempfile.mkdtemp()).train()
     wall = time.perf_counter() - start

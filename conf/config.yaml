@@ -5,7 +5,7 @@ defaults:
   - env: dual_agv
   - buffer: uniform
   - algo: maddpg_per   # each algo preset picks its buffer (override it with buffer=...)
-  - logger: csv
+  - logger: none     # metrics.csv only; logger=csv|tensorboard|wandb adds a TorchRL logger
   - _self_
 
 seed: 0

@@ -60,7 +60,7 @@ class TestSite:
             assert (site / "tutorials" / page.stem / "index.html").is_file(), page.name
         # the API reference is generated from the docstrings, one entry per public name
         api = (site / "api" / "data" / "index.html").read_text(encoding="utf-8")
-        assert "agv_torchrl.data.rank_sampler.RankPrioritizedSampler" in api
+        assert "agv_torchrl.data.rank.sampler.RankPrioritizedSampler" in api
 
     def test_every_page_is_in_the_navigation(self):
         nav = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")

@@ -1,6 +1,19 @@
 """Replay-buffer components: the rank-based sampler and the buffer factory."""
 
-from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS, make_replay_buffer
-from agv_torchrl.data.rank_sampler import RankPrioritizedSampler
+from agv_torchrl.data.buffers import (
+    REDUCTIONS,
+    SAMPLERS,
+    PerAgentReplayBuffer,
+    make_replay_buffer,
+)
+from agv_torchrl.data.rank import RankPrioritizedSampler
+from agv_torchrl.data.reductions import reduce_per_agent
 
-__all__ = ["REDUCTIONS", "RankPrioritizedSampler", "SAMPLERS", "make_replay_buffer"]
+__all__ = [
+    "REDUCTIONS",
+    "PerAgentReplayBuffer",
+    "RankPrioritizedSampler",
+    "SAMPLERS",
+    "make_replay_buffer",
+    "reduce_per_agent",
+]

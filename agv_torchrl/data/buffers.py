@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import (
     LazyTensorStorage,
@@ -11,8 +14,81 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
+from agv_torchrl.data.rank import RankPrioritizedSampler
+from agv_torchrl.data.reductions import (
+    REDUCTIONS,
+    TORCHRL_REDUCTIONS,
+    check_reduction,
+    reduce_per_agent,
+)
+
+__all__ = ["REDUCTIONS", "SAMPLERS", "PerAgentReplayBuffer", "make_replay_buffer"]
+
 SAMPLERS = ("uniform", "rank", "proportional")
-REDUCTIONS = ("max", "mean", "min", "median", "agent0")
+
+
+class PerAgentReplayBuffer(TensorDictReplayBuffer):
+    """A ``TensorDictReplayBuffer`` that reduces per-AGV priorities itself.
+
+    Wherever TorchRL's buffer reduces the priorities it reads under
+    ``priority_key`` (``update_tensordict_priority``, and ``add`` for a single
+    transition) with its sampler's ``reduction``, this one applies its own
+    :attr:`reduction` with :func:`~agv_torchrl.data.reductions.reduce_per_agent`,
+    which also knows ``"agent0"``, and hands one priority per transition to the
+    sampler. So ``rb.update_tensordict_priority(batch)``, with ``batch["index"]``
+    of shape ``[B]`` and per-AGV TD errors ``[B, n_agents]``, serves every
+    sampler: a no-op for a uniform one, the reduced ``[B]`` priorities for a
+    prioritized one.
+
+    Args:
+        reduction: one of :data:`~agv_torchrl.data.reductions.REDUCTIONS`.
+        **kwargs: the arguments of ``TensorDictReplayBuffer`` (``storage``,
+            ``sampler``, ``priority_key``, ``batch_size``, ``generator``...).
+
+    Raises:
+        ValueError: for an unknown ``reduction``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage
+        >>> from agv_torchrl.data import RankPrioritizedSampler
+        >>> rb = PerAgentReplayBuffer(
+        ...     reduction="agent0",
+        ...     storage=LazyTensorStorage(4),
+        ...     sampler=RankPrioritizedSampler(4),
+        ...     priority_key=("agents", "td_error"),
+        ... )
+        >>> _ = rb.extend(TensorDict({"obs": torch.zeros(4, 1)}, [4]))
+        >>> batch = TensorDict({"index": torch.arange(4)}, [4])
+        >>> batch["agents"] = TensorDict(
+        ...     {"td_error": torch.tensor([[1.0, 0.0], [0.0, 9.0], [2.0, 0.0], [0.5, 0.0]])}, [4, 2]
+        ... )
+        >>> rb.update_tensordict_priority(batch)
+        >>> rb.sampler.probabilities().argsort(descending=True).tolist()  # ranked by AGV 0
+        [2, 0, 3, 1]
+    """
+
+    def __init__(self, *, reduction: str = "max", **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.reduction = check_reduction(reduction)
+
+    def _get_priority_vector(self, tensordict: TensorDictBase) -> torch.Tensor:
+        priority = tensordict.get(self.priority_key, None)
+        if priority is None:  # the sampler's default priority
+            return super()._get_priority_vector(tensordict)
+        ndim = self._storage.ndim
+        if ndim > 1 and priority.ndim >= ndim:
+            # one priority per storage element, not per batch row
+            reduced = reduce_per_agent(priority.flatten(0, ndim - 1), self.reduction)
+            return reduced.unflatten(0, tensordict.shape[:ndim])
+        return reduce_per_agent(priority, self.reduction)
+
+    def _get_priority_item(self, tensordict: TensorDictBase) -> float:
+        priority = tensordict.get(self.priority_key, None)
+        if priority is None or self._storage.ndim > 1:
+            return super()._get_priority_item(tensordict)
+        return reduce_per_agent(priority.reshape(1, -1), self.reduction).item()
 
 
 def make_replay_buffer(
@@ -28,8 +104,8 @@ def make_replay_buffer(
     priority_key: NestedKey = ("agents", "td_error"),
     device: torch.device | str = "cpu",
     generator: torch.Generator | None = None,
-) -> TensorDictReplayBuffer:
-    """A ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` with the chosen sampler.
+) -> PerAgentReplayBuffer:
+    """A :class:`PerAgentReplayBuffer` over a ``LazyTensorStorage`` with the chosen sampler.
 
     Args:
         sampler: ``"uniform"`` (``RandomSampler``), ``"rank"``
@@ -43,7 +119,8 @@ def make_replay_buffer(
         eps: added to every priority.
         reduction: how per-AGV priorities ``[batch, n_agents]`` become one per
             transition: ``max``, ``mean``, ``min``, ``median`` or ``agent0`` (AGV 0's
-            alone: the paper's DDPG-per; rank sampler only).
+            alone: the paper's DDPG-per; rank sampler only). The buffer applies
+            it in ``update_tensordict_priority``, whatever the sampler.
         priority_key: where the loss writes the priorities.
         device: storage device.
         generator: the sampler's random generator (``None``: the global ones,
@@ -58,8 +135,7 @@ def make_replay_buffer(
     """
     if sampler not in SAMPLERS:
         raise ValueError(f"sampler={sampler!r}: expected one of {SAMPLERS}")
-    if reduction not in REDUCTIONS:
-        raise ValueError(f"reduction={reduction!r}: expected one of {REDUCTIONS}")
+    check_reduction(reduction)
     if capacity < 1 or batch_size < 1:
         raise ValueError(
             f"capacity={capacity!r}, batch_size={batch_size!r}: expected positive integers"
@@ -67,19 +143,18 @@ def make_replay_buffer(
     if sampler == "uniform":
         chosen = RandomSampler()
     elif sampler == "rank":
-        from agv_torchrl.data.rank_sampler import RankPrioritizedSampler
-
         chosen = RankPrioritizedSampler(
             capacity, alpha=alpha, offset=offset, beta=beta, eps=eps, reduction=reduction
         )
     else:
-        if reduction == "agent0":
+        if reduction not in TORCHRL_REDUCTIONS:
             raise ValueError(
-                "reduction='agent0' is only supported by the rank sampler; TorchRL's "
-                f"PrioritizedSampler takes one of {REDUCTIONS[:-1]}"
+                f"reduction={reduction!r} is only supported by the rank sampler; TorchRL's "
+                f"PrioritizedSampler takes one of {TORCHRL_REDUCTIONS}"
             )
         chosen = PrioritizedSampler(capacity, alpha=alpha, beta=beta, eps=eps, reduction=reduction)
-    return TensorDictReplayBuffer(
+    return PerAgentReplayBuffer(
+        reduction=reduction,
         storage=LazyTensorStorage(capacity, device=device),
         sampler=chosen,
         batch_size=batch_size,

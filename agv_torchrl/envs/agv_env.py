@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import ClassVar
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -20,6 +18,14 @@ from agv_torchrl.envs.dynamics import (
 )
 from agv_torchrl.envs.rewards import RewardWeights, agv_reward
 from agv_torchrl.envs.scenario import sample_agents, sample_obstacles
+from agv_torchrl.envs.validation import (
+    check_categorical_action,
+    check_continuous_action,
+    check_int,
+    check_positive,
+    decode_checked_one_hot,
+)
+from agv_torchrl.envs.world import World
 
 INFO_KEYS = (
     "position",
@@ -33,40 +39,6 @@ INFO_KEYS = (
     "episode_reward",
     "episode_steps",
 )
-
-
-@dataclass(slots=True)
-class _World:
-    """The simulation state of every world, batch-first.
-
-    Its tensors are never written in place: each step and each reset binds new
-    ones, so the env hands them out in its tensordicts without copies (and a
-    plain container keeps ``nn.Module.__setattr__`` out of the step).
-    """
-
-    CLEARED: ClassVar[tuple[str, ...]] = (
-        "speed",
-        "steering",
-        "reached",
-        "collided",
-        "ep_steps",
-        "ep_collisions",
-        "ep_reward",
-    )
-
-    pos: torch.Tensor  # [B, n, 2]
-    heading: torch.Tensor  # [B, n]
-    speed: torch.Tensor  # [B, n]
-    steering: torch.Tensor  # [B, n], bicycle only
-    target: torch.Tensor  # [B, n, 2]
-    reached: torch.Tensor  # [B, n] bool: parked at its target
-    collided: torch.Tensor  # [B, n] bool, at the last step
-    obstacles: torch.Tensor  # [B, M, 2], static then moving
-    obstacle_vel: torch.Tensor  # [B, M, 2]
-    ep_steps: torch.Tensor  # [B, n] int64: the world's step count, per AGV
-    ep_collisions: torch.Tensor  # [B, n] int64
-    ep_reward: torch.Tensor  # [B, n]
-    distance: torch.Tensor  # [B, n]: to the target, at the last observation
 
 
 class AGVEnv(EnvBase):
@@ -212,11 +184,11 @@ class AGVEnv(EnvBase):
         seed: int | None = None,
     ) -> None:
         device = torch.device("cpu" if device is None else device)
-        _check_int("num_envs", num_envs, 1)
-        _check_int("n_agents", n_agents, 1)
-        _check_int("n_obstacles", n_obstacles, 0)
-        _check_int("n_moving_obstacles", n_moving_obstacles, 0)
-        _check_int("max_steps", max_steps, 1)
+        check_int("num_envs", num_envs, 1)
+        check_int("n_agents", n_agents, 1)
+        check_int("n_obstacles", n_obstacles, 0)
+        check_int("n_moving_obstacles", n_moving_obstacles, 0)
+        check_int("max_steps", max_steps, 1)
         if kinematics not in KINEMATICS:
             raise ValueError(f"kinematics={kinematics!r}: expected one of {KINEMATICS}")
         if continuous_actions and categorical_actions:
@@ -235,7 +207,7 @@ class AGVEnv(EnvBase):
             ("max_steering", max_steering),
             ("max_target_bearing", max_target_bearing),
         ):
-            _check_positive(name, value)
+            check_positive(name, value)
         for name, value in (
             ("min_separation", min_separation),
             ("obstacle_clearance", obstacle_clearance),
@@ -360,6 +332,24 @@ class AGVEnv(EnvBase):
         """Size of one AGV's observation vector."""
         return self.observation_layout()["parked"].stop
 
+    @property
+    def render_options(self) -> dict[str, float | int]:
+        """The scene geometry :func:`~agv_torchrl.envs.rendering.render_frames` draws.
+
+        ``render_frames(rollout, **env.render_options)`` draws the env's own
+        arena, targets and obstacles.
+
+        Examples:
+            >>> sorted(AGVEnv(num_envs=1).render_options)
+            ['arena_size', 'collision_distance', 'goal_radius', 'n_moving_obstacles']
+        """
+        return {
+            "arena_size": self.arena_size,
+            "goal_radius": self.goal_radius,
+            "collision_distance": self.collision_distance,
+            "n_moving_obstacles": self.n_moving_obstacles,
+        }
+
     def observation_layout(self) -> dict[str, slice]:
         """Where each part of ``("agents", "observation")`` lies in its last dimension.
 
@@ -437,7 +427,7 @@ class AGVEnv(EnvBase):
         M = self.n_obstacles + self.n_moving_obstacles
         dev = self.device
         z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=dev)  # noqa: E731
-        self._world = _World(
+        self._world = World(
             pos=z(B, n, 2),
             heading=z(B, n),
             speed=z(B, n),
@@ -529,10 +519,10 @@ class AGVEnv(EnvBase):
             "obstacles": torch.cat((static, moving), dim=1),
             "obstacle_vel": torch.cat((torch.zeros_like(static), velocity), dim=1),
         }
-        for name, value in drawn.items():  # out of place: see _World
+        for name, value in drawn.items():  # out of place: see World
             current = getattr(w, name)
             setattr(w, name, value if worlds is None else current.index_put((worlds,), value))
-        for name in _World.CLEARED:
+        for name in World.CLEARED:
             current = getattr(w, name)
             cleared = (
                 torch.zeros_like(current) if worlds is None else current.index_fill(0, worlds, 0)
@@ -592,76 +582,18 @@ class AGVEnv(EnvBase):
     def _decode(self, action: torch.Tensor) -> torch.Tensor:
         """The ``[B, n, 2]`` (speed, angular velocity) command of an action."""
         table = self.action_table
+        shape = (self.num_envs, self.n_agents)
         if self.continuous_actions:
             if self.validate_actions:
-                self._check_continuous(action)
+                check_continuous_action(action, shape, low=self._action_low, high=self._action_high)
             return action.to(table.dtype)
         if self.categorical_actions:
             if self.validate_actions:
-                self._check_categorical(action)
+                check_categorical_action(action, shape, table.shape[0])
             return table[action]
         if self.validate_actions:
-            return self._decode_checked_one_hot(action)
+            return decode_checked_one_hot(action, shape, self._table_and_ones)
         return action.to(table.dtype) @ table
-
-    def _check_continuous(self, action: torch.Tensor) -> None:
-        expected = (self.num_envs, self.n_agents, 2)
-        if tuple(action.shape) != expected or not action.is_floating_point():
-            raise ValueError(
-                f"action of shape {tuple(action.shape)} and dtype {action.dtype}: expected "
-                f"a float tensor of shape {expected} (speed, angular velocity)"
-            )
-        # one fused test; NaN fails every comparison
-        if bool(((action >= self._action_low) & (action <= self._action_high)).all()):
-            return
-        finite = torch.isfinite(action)
-        if not bool(finite.all()):
-            raise ValueError(
-                f"action contains NaN or infinite values ({action[~finite][:4].tolist()}): "
-                "expected finite floats"
-            )
-        raise ValueError(
-            f"action out of range: expected speed in [0, {self._max_speed}] and angular "
-            f"velocity in [-{self._max_angular_speed}, {self._max_angular_speed}], got "
-            f"speed in [{action[..., 0].min():.3g}, {action[..., 0].max():.3g}] and "
-            f"angular velocity in [{action[..., 1].min():.3g}, {action[..., 1].max():.3g}]"
-        )
-
-    def _check_categorical(self, action: torch.Tensor) -> None:
-        B, n, A = self.num_envs, self.n_agents, self.action_table.shape[0]
-        if (
-            tuple(action.shape) != (B, n)
-            or action.is_floating_point()
-            or action.is_complex()
-            or action.dtype == torch.bool
-        ):
-            raise ValueError(
-                f"action of shape {tuple(action.shape)} and dtype {action.dtype}: expected an "
-                f"integer tensor of shape {(B, n)} with values in [0, {A - 1}]"
-            )
-        low, high = (int(v) for v in torch.aminmax(action))
-        if low < 0 or high >= A:
-            raise ValueError(
-                f"action index out of range (got values in [{low}, {high}]): expected values "
-                f"in [0, {A - 1}]"
-            )
-
-    def _decode_checked_one_hot(self, action: torch.Tensor) -> torch.Tensor:
-        B, n, A = self.num_envs, self.n_agents, self.action_table.shape[0]
-        if tuple(action.shape) != (B, n, A) or action.is_complex():
-            raise ValueError(
-                f"action of shape {tuple(action.shape)}: expected a one-hot tensor of shape "
-                f"{(B, n, A)}"
-            )
-        values = action.to(self.action_table.dtype)
-        decoded = values @ self._table_and_ones  # [B, n, 3]: speed, angular velocity, row sum
-        # one-hot: every entry is 0 or 1 (x (x - 1) == 0; NaN fails) and every row sums to 1
-        if bool((values * (values - 1)).any() | (decoded[..., 2] != 1).any()):
-            raise ValueError(
-                "action is not one-hot: expected exactly one 1 and zeros elsewhere in the "
-                f"last dimension (size {A}); NaN or soft probabilities are not accepted"
-            )
-        return decoded[..., :2]
 
     def _move_obstacles(self) -> None:
         if self.n_moving_obstacles == 0:
@@ -718,7 +650,7 @@ class AGVEnv(EnvBase):
         observation = torch.cat((*own, bodies, parked), -1)
         w.distance = dist[..., 0]
 
-        # the state tensors go out as they are (see _World); the tensordicts are
+        # the state tensors go out as they are (see World); the tensordicts are
         # assembled without re-validation, their shapes being fixed by construction
         new, dev = TensorDict._new_unsafe, self.device
         info = new(
@@ -752,15 +684,3 @@ class AGVEnv(EnvBase):
             batch_size=world_size,
             device=dev,
         )
-
-    # --------------------------------------------------------------- helpers
-
-
-def _check_int(name: str, value, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name}={value!r}: expected an integer >= {minimum}")
-
-
-def _check_positive(name: str, value) -> None:
-    if not (isinstance(value, (int, float)) and 0.0 < value < math.inf):
-        raise ValueError(f"{name}={value!r}: expected a finite number > 0")

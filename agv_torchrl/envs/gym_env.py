@@ -119,14 +119,7 @@ class AGVGymEnv(gym.Env):
             return None  # gymnasium's convention when no frame can be drawn
         # the reset entry and the steps differ in their other keys: keep what is drawn
         rollout = torch.stack([h.select(*_RENDERED) for h in self._history], dim=0)
-        c = self.core
-        return render_frames(
-            rollout,
-            arena_size=c.arena_size,
-            goal_radius=c.goal_radius,
-            collision_distance=c.collision_distance,
-            n_moving_obstacles=c.n_moving_obstacles,
-        )[-1]
+        return render_frames(rollout, **self.core.render_options)[-1]
 
     @staticmethod
     def _obs(td) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, dispatch
@@ -37,9 +39,12 @@ class MADDPGLoss(DDPGLoss):
         actor_update: ``"joint"`` or ``"per_agent"``.
         centralised: whether the critic is centralised (``per_agent`` needs it to matter).
         logit_penalty: weight of the logit regulariser (discrete actors).
-        logits_key: where the actor writes its logits (``None``: no penalty).
-        action_key: where the actor writes its action.
         loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
+
+    Keys are TorchRL's (``loss.set_keys(...)``): those of ``DDPGLoss``, set to
+    the ``"agents"`` group, plus ``action`` (``("agents", "action")``) and
+    ``logits`` (``("agents", "logits")``; the logit penalty reads it when the
+    actor writes it).
 
     Examples:
         >>> from agv_torchrl.envs import AGVEnv
@@ -58,6 +63,20 @@ class MADDPGLoss(DDPGLoss):
         torch.Size([40, 2])
     """
 
+    @dataclass
+    class _AcceptedKeys(DDPGLoss._AcceptedKeys):
+        """DDPGLoss's keys, plus where the actor writes its action and its logits.
+
+        Attributes:
+            action: the actor's action (``[*B, n_agents, A]``).
+            logits: the actor's logits (discrete actors), read by the logit penalty.
+        """
+
+        action: NestedKey = ("agents", "action")
+        logits: NestedKey = ("agents", "logits")
+
+    default_keys = _AcceptedKeys
+
     def __init__(
         self,
         actor_network: TensorDictModule,
@@ -68,8 +87,6 @@ class MADDPGLoss(DDPGLoss):
         actor_update: str = "per_agent",
         centralised: bool = True,
         logit_penalty: float = 0.0,
-        logits_key: NestedKey | None = ("agents", "logits"),
-        action_key: NestedKey = ("agents", "action"),
         loss_function: str = "l2",
     ) -> None:
         if actor_update not in ACTOR_UPDATES:
@@ -101,19 +118,13 @@ class MADDPGLoss(DDPGLoss):
         self.actor_update = actor_update
         self.centralised = centralised
         self.logit_penalty = logit_penalty
-        self.logits_key = logits_key
-        self.action_key = action_key
 
-    def _weights(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+    def _reduce(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
+        """The per-AGV losses ``[batch, n_agents]``, importance-weighted by ``[batch]`` weights."""
         weights = self._maybe_get_priority_weight(tensordict)
-        if weights is None:
-            return None
-        return weights.reshape(-1, 1)  # [batch] -> [batch, 1], broadcast over agents
-
-    def _weighted_mean(self, loss: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
-        if weights is None:
-            return loss.mean()
-        return (loss * weights).sum() / (weights.sum() * loss.shape[-1])
+        if weights is not None:
+            weights = weights.reshape(-1, 1)  # [batch] -> [batch, 1], broadcast over agents
+        return self._reduce_loss(loss, weights=weights)
 
     def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """The critics' TD loss (Eq. 14), importance-weighted; writes the priorities.
@@ -132,7 +143,7 @@ class MADDPGLoss(DDPGLoss):
         loss = distance_loss(predicted, target, loss_function=self.loss_function)
         delta = (predicted - target).detach()
         tensordict.set(self.tensor_keys.priority, delta.abs(), inplace=True)
-        loss = self._weighted_mean(loss, self._weights(tensordict))
+        loss = self._reduce(loss, tensordict)
         return loss, {"td_error": delta.abs().mean(), "pred_value": predicted.detach().mean()}
 
     def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
@@ -140,7 +151,7 @@ class MADDPGLoss(DDPGLoss):
         td_copy = tensordict.select(
             *self.actor_in_keys, *self.value_exclusive_keys, strict=False
         ).detach()
-        buffer_action = tensordict.get(self.action_key)
+        buffer_action = tensordict.get(self.tensor_keys.action)
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
             td_copy = self.actor_network(td_copy)
         if self.actor_update == "per_agent" and self.centralised and self.n_agents > 1:
@@ -151,14 +162,11 @@ class MADDPGLoss(DDPGLoss):
             ):
                 td_copy = self.value_network(td_copy)
             value = td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)
-        loss = self._weighted_mean(-value, self._weights(tensordict))
+        loss = self._reduce(-value, tensordict)
         metadata = {}
-        if (
-            self.logit_penalty
-            and self.logits_key is not None
-            and self.logits_key in td_copy.keys(True)
-        ):
-            penalty = td_copy.get(self.logits_key).pow(2).mean()
+        logits = td_copy.get(self.tensor_keys.logits, None)
+        if self.logit_penalty and logits is not None:
+            penalty = logits.pow(2).mean()
             loss = loss + self.logit_penalty * penalty
             metadata["logit_penalty"] = penalty.detach()
         return loss, metadata
@@ -168,13 +176,13 @@ class MADDPGLoss(DDPGLoss):
     ) -> torch.Tensor:
         """``Q_i(o, a_1, .., pi_i(o_i), .., a_n)`` for every ``i`` in one batched pass."""
         n = self.n_agents
-        policy_action = td_copy.get(self.action_key)  # [B, n, A]
+        policy_action = td_copy.get(self.tensor_keys.action)  # [B, n, A]
         own = torch.eye(n, dtype=torch.bool, device=policy_action.device)  # [copy, agent]
         mixed = torch.where(
             own[:, :, None], policy_action.unsqueeze(1), buffer_action.detach().unsqueeze(1)
         )  # [B, copy, n, A]
         copies = td_copy.unsqueeze(1).expand(td_copy.shape[0], n).clone(False)
-        copies.set(self.action_key, mixed)
+        copies.set(self.tensor_keys.action, mixed)
         with self._cached_detached_value_params.to_module(
             self.value_network, preserve_module_state=False
         ):

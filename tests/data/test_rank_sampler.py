@@ -20,8 +20,9 @@ from torchrl.data import (
 )
 from torchrl.data.replay_buffers.scheduler import LinearScheduler
 
-from agv_torchrl.data import RankPrioritizedSampler, rank_sampler
-from agv_torchrl.data.rank_sampler import HAVE_NUMBA, _RankLaw
+from agv_torchrl.data import RankPrioritizedSampler, rank
+from agv_torchrl.data.rank import HAVE_NUMBA
+from agv_torchrl.data.rank.law import _RankLaw
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "replay.md"
 
@@ -96,7 +97,7 @@ class TestRankPrioritizedSampler:
     @pytest.fixture(autouse=True, params=BACKENDS)
     def backend(self, request, monkeypatch):
         """Runs every test with both backends (the module-level default)."""
-        monkeypatch.setattr(rank_sampler, "DEFAULT_BACKEND", request.param)
+        monkeypatch.setattr(rank, "DEFAULT_BACKEND", request.param)
         assert RankPrioritizedSampler(4).backend == request.param
         return request.param
 
@@ -360,9 +361,9 @@ class TestRankPrioritizedSampler:
         last = dict(zip(td["index"].tolist(), new[:, 0].tolist(), strict=True))
         for i, v in last.items():
             assert float(sampler.priorities()[i]) == pytest.approx(v, rel=1e-6)
-        # TorchRL's own reduction does not know agent0: the error says what to do
+        # TorchRL's own reduction does not know agent0 (make_replay_buffer's buffer does)
         td["agents", "td_error"] = new
-        with pytest.raises(NotImplementedError, match=r"rb\.update_priority"):
+        with pytest.raises(NotImplementedError, match="agent0"):
             rb.update_tensordict_priority(td)
         assert sampler.reduction == "agent0"
 
@@ -579,10 +580,10 @@ class TestRankPrioritizedSampler:
         blob = pickle.dumps(sampler)
         assert pickle.loads(blob).backend == sampler.backend
         # without numba: an explicit request fails, a pickled numba sampler falls back
-        monkeypatch.setattr(rank_sampler, "HAVE_NUMBA", False)
+        monkeypatch.setattr(rank, "HAVE_NUMBA", False)
         with pytest.raises(ImportError, match="numba"):
             RankPrioritizedSampler(10, backend="numba")
-        monkeypatch.setattr(rank_sampler, "DEFAULT_BACKEND", None)
+        monkeypatch.setattr(rank, "DEFAULT_BACKEND", None)
         assert RankPrioritizedSampler(10).backend == "numpy"
         restored = pickle.loads(blob)
         assert restored.backend == "numpy"

@@ -121,3 +121,28 @@ class TestActorGradient:
         assert value.requires_grad
         grads = torch.autograd.grad(value, list(loss.actor_network_params.values(True, True)))
         assert all(g.abs().sum() > 0 for g in grads)
+
+
+class TestKeys:
+    def test_action_and_logits_keys_follow_set_keys(self):
+        loss, data = _setup()
+        assert loss.tensor_keys.action == ("agents", "action")
+        assert loss.tensor_keys.logits == ("agents", "logits")
+        # the actor's action moved to another key: the loss reads it only once told
+        data = data.rename_key_(("agents", "action"), ("agents", "move"))
+        with pytest.raises(KeyError, match="action"):
+            loss(data.clone())
+        loss.set_keys(action=("agents", "move"))
+        assert loss.tensor_keys.action == ("agents", "move")
+        assert loss.tensor_keys.logits == ("agents", "logits")
+
+    def test_logit_penalty_reads_the_logits_key(self):
+        loss, data = _setup()
+        assert "logit_penalty" in loss(data.clone())
+        loss.set_keys(logits=("agents", "nowhere"))  # no such output: no penalty
+        assert "logit_penalty" not in loss(data.clone())
+
+    def test_unknown_key_names_the_accepted_ones(self):
+        loss, _ = _setup()
+        with pytest.raises(ValueError, match="logits"):
+            loss.set_keys(logit=("agents", "x"))

@@ -6,8 +6,10 @@ import shutil
 import numpy as np
 import pytest
 
-from agv_torchrl.report import convergence, main, mean_ci, moving_average, write_report
-from agv_torchrl.trainer import Trainer
+from agv_torchrl.analysis.plotting import moving_average
+from agv_torchrl.analysis.report import convergence, mean_ci, write_report
+from agv_torchrl.report import main
+from agv_torchrl.training import Trainer
 
 
 class TestConvergenceRule:

@@ -1,4 +1,10 @@
-"""Checkpoints: save and resume a training run, and load a trained policy for reuse."""
+"""The checkpoint file format: atomic writes, the format version, resume compatibility,
+the pairing of ``last.pt`` with the replay buffer beside it, and :func:`load_checkpoint`.
+
+What goes into a checkpoint is the :class:`~agv_torchrl.training.Trainer`'s
+business (``Trainer.state_dict``); this module only writes, reads and checks
+the files.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +17,16 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from agv_torchrl.config import Config, config_from_dict
+from agv_torchrl.training.builders import make_env, make_learner
+from agv_torchrl.training.run_dir import RunDir, run_dir_of
 
 if TYPE_CHECKING:
+    from torchrl.data import ReplayBuffer
+
     from agv_torchrl.envs import AGVEnv
-    from agv_torchrl.trainer import Trainer
 
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
@@ -33,57 +45,45 @@ RESUMABLE_CHANGES = (
 )
 
 
-def save_state(trainer: Trainer, name: str) -> Path:
-    """Writes ``<run>/checkpoints/<name>.pt`` and refreshes ``last.pt`` (+ ``last_buffer/``).
+def write_checkpoint(
+    state: dict, run: RunDir, name: str, *, buffer: ReplayBuffer | None = None
+) -> Path:
+    """Writes ``checkpoints/<name>.pt`` and refreshes ``last.pt`` (and ``last_buffer/``).
 
-    Files are written to a temporary name and renamed, so a crash mid-write never
-    leaves a truncated checkpoint behind.
+    Every file is written under a temporary name and renamed, so a crash
+    mid-write never leaves a truncated checkpoint. The buffer (large: a full
+    disk is likely to fail there) goes first, so a failure leaves the previous
+    ``last.pt`` and ``last_buffer/`` in place, still a pair. An empty buffer is
+    not written.
 
     Examples:
         >>> import tempfile
-        >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
-        >>> from agv_torchrl.trainer import Trainer
-        >>> cfg = Config(train=TrainConfig(episodes=4, num_envs=4, progress=False),
-        ...              eval=EvalConfig(interval=0, episodes=4, final_episodes=0))
-        >>> cfg.logger.backend = "none"
-        >>> trainer = Trainer(cfg, tempfile.mkdtemp())
-        >>> save_state(trainer, "start").name
+        >>> run = RunDir(tempfile.mkdtemp())
+        >>> state = {"format_version": FORMAT_VERSION, "counters": {"episode": 0}}
+        >>> write_checkpoint(state, run, "start").name
         'start.pt'
-        >>> sorted(p.name for p in trainer.checkpoint_dir.iterdir())  # no data, no buffer yet
+        >>> sorted(p.name for p in run.checkpoints.iterdir())
         ['last.pt', 'start.pt']
     """
-    directory = trainer.checkpoint_dir
+    directory = run.checkpoints
     directory.mkdir(parents=True, exist_ok=True)
-    state = {
-        "format_version": FORMAT_VERSION,
-        "config": trainer.cfg.to_dict(),
-        "loss": trainer.loss.state_dict(),
-        "optim_actor": trainer.optim_actor.state_dict(),
-        "optim_critic": trainer.optim_critic.state_dict(),
-        "counters": dict(trainer.counters),
-        "torch_rng": torch.get_rng_state(),
-        "env_rng": trainer.env.rng.get_state(),
-        "buffer_rng": trainer.buffer_rng.get_state(),
-    }
-    # the buffer (large: a disk-full error is likely there) is written first, so a
-    # failure leaves the previous last.pt and last_buffer/ in place, still a pair
     tmp = directory / "last_buffer.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
-    keep_buffer = trainer.cfg.checkpoint.save_buffer and len(trainer.buffer)  # else nothing yet
+    keep_buffer = buffer is not None and len(buffer) > 0
     if keep_buffer:
         try:
-            trainer.buffer.dumps(tmp)
-            (tmp / BUFFER_COUNTERS).write_text(json.dumps(trainer.counters))
+            buffer.dumps(tmp)
+            (tmp / BUFFER_COUNTERS).write_text(json.dumps(state["counters"]))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-    path = directory / f"{name}.pt"
+    path = run.checkpoint(name)
     _atomic_save(state, path)
     if keep_buffer:
         final = directory / "last_buffer"
         shutil.rmtree(final, ignore_errors=True)
         tmp.rename(final)
-    _atomic_save(state, directory / "last.pt")
+    _atomic_save(state, run.last_checkpoint)
     return path
 
 
@@ -93,7 +93,22 @@ def _atomic_save(obj: Any, path: Path) -> None:
     tmp.replace(path)
 
 
-def _read(path: str | Path) -> dict:
+def read_checkpoint(path: str | Path) -> dict:
+    """Reads a checkpoint (a ``.pt`` file, or a run directory: its ``last.pt``).
+
+    The returned dict gains ``"path"``, the file that was read.
+
+    Examples:
+        >>> import tempfile
+        >>> run = RunDir(tempfile.mkdtemp())
+        >>> _ = write_checkpoint({"format_version": FORMAT_VERSION, "counters": {}}, run, "a")
+        >>> read_checkpoint(run.root)["path"].name
+        'last.pt'
+        >>> read_checkpoint(run.root / "nope.pt")
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: checkpoint '.../nope.pt' does not exist: ...
+    """
     path = Path(path)
     if path.is_dir():
         path = (
@@ -117,31 +132,19 @@ def _read(path: str | Path) -> dict:
     return state
 
 
-def load_state(trainer: Trainer, path: str | Path) -> dict:
-    """Restores networks, targets, optimisers, counters and the buffer into ``trainer``.
+def buffer_beside(state: dict) -> Path | None:
+    """The ``last_buffer/`` that belongs to a checkpoint read by :func:`read_checkpoint`.
 
-    Returns the RNG states, which the trainer applies once its collector exists.
-    ``Trainer(cfg)`` with ``cfg.resume`` set calls it.
-
-    Examples:
-        >>> import tempfile
-        >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
-        >>> from agv_torchrl.trainer import Trainer
-        >>> cfg = Config(train=TrainConfig(episodes=4, num_envs=4, progress=False),
-        ...              eval=EvalConfig(interval=0, episodes=4, final_episodes=0))
-        >>> cfg.logger.backend = "none"
-        >>> first = Trainer(cfg, tempfile.mkdtemp())
-        >>> _ = first.train()
-        >>> second = Trainer(cfg, tempfile.mkdtemp())
-        >>> state = load_state(second, first.checkpoint_dir / "last.pt")
-        >>> second.counters["episode"], sorted(k for k in state if k.endswith("rng"))
-        (4, ['buffer_rng', 'env_rng', 'torch_rng'])
+    ``None`` when there is none (``checkpoint.save_buffer=false``, or nothing
+    collected yet); a buffer written at another episode is refused, since only
+    the latest one is kept.
     """
-    state = _read(path)
-    _check_same_run(state, trainer.cfg.to_dict())
     buffer_dir = state["path"].parent / "last_buffer"
-    if buffer_dir.is_dir() and (buffer_dir / BUFFER_COUNTERS).is_file():
-        saved = json.loads((buffer_dir / BUFFER_COUNTERS).read_text())
+    if not buffer_dir.is_dir():
+        return None
+    counters_file = buffer_dir / BUFFER_COUNTERS
+    if counters_file.is_file():
+        saved = json.loads(counters_file.read_text())
         if saved["episode"] != state["counters"]["episode"]:
             raise ValueError(
                 f"{str(state['path'])!r} is from episode {state['counters']['episode']}, but "
@@ -150,16 +153,7 @@ def load_state(trainer: Trainer, path: str | Path) -> dict:
                 f"{state['path'].parent / 'last.pt'} (or load this one's policy with "
                 "load_checkpoint)"
             )
-    trainer.loss.load_state_dict(state["loss"])
-    trainer.optim_actor.load_state_dict(state["optim_actor"])
-    trainer.optim_critic.load_state_dict(state["optim_critic"])
-    trainer.counters.update(state["counters"])
-    trainer.buffer_rng.set_state(state["buffer_rng"])
-    if buffer_dir.is_dir():
-        trainer.buffer.loads(buffer_dir)
-    else:
-        log.warning("no replay buffer next to %s: resuming with an empty buffer", state["path"])
-    return state
+    return buffer_dir
 
 
 def _flatten(tree: dict, prefix: str = "") -> dict:
@@ -172,10 +166,19 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
     return flat
 
 
-def _check_same_run(state: dict, config: dict) -> None:
-    """Refuses to resume a checkpoint under a config that would change the learner."""
-    from agv_torchrl.config import config_from_dict
+def check_same_run(state: dict, config: dict) -> None:
+    """Refuses to resume a checkpoint under a config that would change the learner.
 
+    Only the keys of :data:`RESUMABLE_CHANGES` may differ.
+
+    Examples:
+        >>> state = {"config": Config().to_dict(), "path": Path("run/checkpoints/last.pt")}
+        >>> check_same_run(state, Config(seed=0).to_dict())
+        >>> check_same_run(state, Config(seed=3).to_dict())
+        Traceback (most recent call last):
+        ...
+        ValueError: cannot resume 'run/checkpoints/last.pt': it was trained with seed=0 (now 3). ...
+    """
     # through the schema, so keys added since the checkpoint was written get their defaults
     before, now = _flatten(config_from_dict(state["config"]).to_dict()), _flatten(config)
     differ = sorted(
@@ -185,28 +188,13 @@ def _check_same_run(state: dict, config: dict) -> None:
     )
     if differ:
         changes = ", ".join(f"{k}={before.get(k)!r} (now {now.get(k)!r})" for k in differ)
-        overrides = run_dir_of(state["path"]) / ".hydra" / "overrides.yaml"
+        overrides = RunDir(run_dir_of(state["path"])).overrides
         hint = f"; the original overrides are in {overrides}" if overrides.is_file() else ""
         raise ValueError(
             f"cannot resume {str(state['path'])!r}: it was trained with {changes}. Repeat the "
             f"original command line and add resume=...{hint} (only {', '.join(RESUMABLE_CHANGES)}"
             " may change)"
         )
-
-
-def run_dir_of(checkpoint: str | Path) -> Path:
-    """The run directory a checkpoint (a ``.pt`` file or a run directory) belongs to.
-
-    Examples:
-        >>> run_dir_of("outputs/run/checkpoints/last.pt").as_posix()
-        'outputs/run'
-        >>> run_dir_of("models/best.pt").as_posix()  # not inside a run: its own folder
-        'models'
-    """
-    path = Path(checkpoint)
-    if path.suffix == ".pt":
-        path = path.parent
-    return path.parent if path.name == "checkpoints" else path
 
 
 @dataclass
@@ -222,7 +210,7 @@ class TrainedPolicy:
     """
 
     policy: TensorDictModuleBase
-    config: Any
+    config: Config
     counters: dict
     path: Path | None = None
 
@@ -240,8 +228,6 @@ class TrainedPolicy:
         or not every AGV has parked (``terminate_on_completion=False``), so
         ``env.rollout(env.max_steps, policy)`` gives whole episodes.
         """
-        from agv_torchrl.trainer import make_env
-
         return make_env(
             self.config,
             num_envs=num_envs,
@@ -261,37 +247,44 @@ def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPo
 
     Examples:
         >>> import tempfile
-        >>> from agv_torchrl.config import Config, TrainConfig, EvalConfig
-        >>> from agv_torchrl.trainer import Trainer
-        >>> cfg = Config(train=TrainConfig(episodes=4, num_envs=4, progress=False),
-        ...              eval=EvalConfig(interval=0, episodes=4, final_episodes=0))
-        >>> cfg.logger.backend = "none"
+        >>> from agv_torchrl.training import Trainer
         >>> run = tempfile.mkdtemp()
-        >>> _ = Trainer(cfg, run).train()
+        >>> _ = Trainer(Config(), run).save("untrained")  # a run's checkpoint
         >>> trained = load_checkpoint(run)
         >>> env = trained.make_env(num_envs=3, seed=1)
         >>> trained.policy(env.reset())["agents", "action"].shape
         torch.Size([3, 2, 10])
     """
-    from agv_torchrl.config import Config, config_from_dict
-    from agv_torchrl.trainer import make_env, make_learner
-
-    state = _read(path)
-    cfg: Config = config_from_dict(state["config"])
+    state = read_checkpoint(path)
+    cfg = config_from_dict(state["config"])
     if device is not None:
         cfg.device = device
     elif cfg.device.startswith("cuda") and not torch.cuda.is_available():
         cfg.device = "cpu"
-    env = make_env(cfg, num_envs=1, seed=0)
-    actor, _, _, loss = make_learner(cfg, env)
-    loss.load_state_dict(state["loss"])
-    loss.actor_network_params.to_module(actor)
-    policy = _Deterministic(actor)
-    return TrainedPolicy(policy=policy, config=cfg, counters=state["counters"], path=state["path"])
+    learner = make_learner(cfg, make_env(cfg, num_envs=1, seed=0))
+    learner.loss.load_state_dict(state["loss"])
+    learner.loss.actor_network_params.to_module(learner.actor)
+    return TrainedPolicy(
+        policy=DeterministicPolicy(learner.actor),
+        config=cfg,
+        counters=state["counters"],
+        path=state["path"],
+    )
 
 
-class _Deterministic(TensorDictModuleBase):
-    """Runs the wrapped actor in ``ExplorationType.DETERMINISTIC``."""
+class DeterministicPolicy(TensorDictModuleBase):
+    """Runs the wrapped actor in ``ExplorationType.DETERMINISTIC``, without gradients.
+
+    Examples:
+        >>> from agv_torchrl.envs import AGVEnv
+        >>> from agv_torchrl.modules import make_actor
+        >>> env = AGVEnv(num_envs=2, n_agents=2, seed=0)
+        >>> actor, _ = make_actor(env.full_action_spec, n_agents=2,
+        ...                       observation_dim=env.obs_dim, continuous=False)
+        >>> policy = DeterministicPolicy(actor)
+        >>> policy(env.reset())["agents", "action"].sum(-1).tolist()  # one-hot arg-max rows
+        [[1.0, 1.0], [1.0, 1.0]]
+    """
 
     def __init__(self, actor: TensorDictModuleBase) -> None:
         super().__init__()
@@ -301,7 +294,5 @@ class _Deterministic(TensorDictModuleBase):
 
     @torch.no_grad()
     def forward(self, tensordict):
-        from torchrl.envs.utils import ExplorationType, set_exploration_type
-
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             return self.actor(tensordict)

@@ -1,29 +1,10 @@
-"""Training curves from a run's ``metrics.csv``."""
+"""``curves.png``: the training curves of one run, from its ``metrics.csv``."""
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
-
-def read_metrics(path: str | Path) -> dict[str, list[float]]:
-    """Reads ``metrics.csv`` into columns of floats (empty cells become NaN).
-
-    Examples:
-        >>> import tempfile, os
-        >>> p = os.path.join(tempfile.mkdtemp(), "m.csv")
-        >>> _ = open(p, "w").write("episode,eval_coverage\\n100,\\n200,0.5\\n")
-        >>> read_metrics(p)["eval_coverage"]
-        [nan, 0.5]
-    """
-    with Path(path).open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        raise ValueError(f"{str(path)!r} has no rows")
-    return {
-        key: [float(r[key]) if r[key] not in ("", None) else float("nan") for r in rows]
-        for key in rows[0]
-    }
+from agv_torchrl.training.run_dir import read_metrics
 
 
 def plot_training_curves(metrics_csv: str | Path, out_png: str | Path) -> Path:

@@ -1,0 +1,392 @@
+"""The numba backend: the hot loops of :class:`~agv_torchrl.data.rank.order.NumpyRankOrder`, compiled.
+
+:class:`NumbaRankOrder` runs the same :class:`~agv_torchrl.data.rank.order.RankOrder`
+(the same arrays, the same results) with a few plain loops over them, compiled
+on first use and cached on disk (``cache=True``), so that only the first
+process on a machine pays the compile time. numba is optional: without it (or
+if it fails to import) this module still imports, :data:`HAVE_NUMBA` is
+``False`` and the samplers use the numpy implementation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agv_torchrl.data.rank.keys import FENCE, POS, SLOT_BITS, SLOT_MASK, TOP
+from agv_torchrl.data.rank.order import RankOrder
+
+try:
+    import numba as _numba
+except Exception:  # ImportError, or a numba built for another numpy
+    _numba = None
+
+__all__ = ["HAVE_NUMBA", "NumbaRankOrder"]
+
+#: Whether numba imports (the compiled backend is available).
+HAVE_NUMBA = _numba is not None
+
+if _numba is not None:
+
+    def _njit(fn):
+        try:
+            return _numba.njit(cache=True, nogil=True)(fn)
+        except RuntimeError:  # no writable cache location: compile in every process
+            return _numba.njit(nogil=True)(fn)
+
+    # the kernels hard-code the fence's block size of 16
+    assert FENCE == 16
+    _NB_FLAG = np.int64(-(2**63))
+    _NB_KEY_MASK = np.int64(2**63 - 1)
+    _NB_SLOT_MASK = np.int64(SLOT_MASK)
+    _NB_TOP = np.int64(TOP)
+
+    @_njit
+    def _nb_search(sorted_, fence, keys, out):  # pragma: no cover - compiled
+        """``out = searchsorted(sorted_, keys)`` through the fence ``fence[b] = sorted_[16 b + 15]``.
+
+        Branch-free binary searches run one level at a time over all the keys,
+        so that their cache misses overlap (one search alone is a chain of
+        dependent loads): first in the fence, then inside the 16-entry blocks.
+        """
+        n, nf, k = len(sorted_), len(fence), len(keys)
+        for i in range(k):
+            out[i] = 0
+        if n == 0:
+            return
+        if nf:
+            length = nf
+            while length > 1:
+                half = length >> 1
+                for i in range(k):
+                    b = out[i]
+                    out[i] = b + half if fence[b + half] < keys[i] else b
+                length -= half
+            for i in range(k):
+                b = out[i]
+                out[i] = 16 * (b + 1) if fence[b] < keys[i] else 16 * b
+        # the answer lies in [out, out + 16] (clipped to n)
+        half = 8
+        while half:
+            for i in range(k):
+                lo = out[i]
+                probe = min(lo + half - 1, n - 1)
+                out[i] = lo + half if sorted_[probe] < keys[i] else lo
+            half >>= 1
+        for i in range(k):
+            lo = out[i]
+            if sorted_[min(lo, n - 1)] < keys[i]:
+                lo += 1
+            out[i] = min(lo, n)
+
+    @_njit
+    def _nb_gallop(a, lo, hi, x):  # pragma: no cover - compiled
+        """First position in ``[lo, hi)`` of sorted ``a`` with ``a[pos] >= x`` (else ``hi``).
+
+        Galloping from ``lo``: cheap when the answer is near ``lo``, as for
+        sorted queries stepping through a sorted array.
+        """
+        step = 1
+        top = lo
+        while top < hi and a[top] < x:
+            lo = top + 1
+            top = lo + step
+            step *= 2
+        if top > hi:
+            top = hi
+        while lo < top:
+            mid = (lo + top) >> 1
+            if a[mid] < x:
+                lo = mid + 1
+            else:
+                top = mid
+        return lo
+
+    @_njit
+    def _nb_locate(
+        ranks, recent, above, stale, sorted_, keys, pos, from_sorted
+    ):  # pragma: no cover - compiled
+        """Keys (and positions) of the entries at the sorted global ``ranks``.
+
+        Recent entry ``j`` has rank ``j + 1 + above[j]``; the ``q``-th (0-based)
+        valid entry of the sorted array sits at ``q + #{d : stale[d] - d <= q}``.
+        Both increase, so each rank gallops on from the previous one; a second
+        pass gathers the sorted-array keys (independent loads, which overlap).
+        """
+        m, nd = len(recent), len(stale)
+        t, d = 0, 0
+        for i in range(len(ranks)):
+            r = ranks[i]
+            # t = #{j : j + 1 + above[j] < r}
+            if t < m and t + 1 + above[t] < r:
+                lo, step = t + 1, 1
+                top = lo
+                while top < m and top + 1 + above[top] < r:
+                    lo = top + 1
+                    top = lo + step
+                    step *= 2
+                top = min(top, m)
+                while lo < top:
+                    mid = (lo + top) >> 1
+                    if mid + 1 + above[mid] < r:
+                        lo = mid + 1
+                    else:
+                        top = mid
+                t = lo
+            if t < m and t + 1 + above[t] == r:
+                keys[i] = recent[t]
+                pos[i] = t
+                from_sorted[i] = False
+                continue
+            q = r - 1 - t
+            # d = #{j : stale[j] - j <= q}
+            if d < nd and stale[d] - d <= q:
+                lo, step = d + 1, 1
+                top = lo
+                while top < nd and stale[top] - top <= q:
+                    lo = top + 1
+                    top = lo + step
+                    step *= 2
+                top = min(top, nd)
+                while lo < top:
+                    mid = (lo + top) >> 1
+                    if stale[mid] - mid <= q:
+                        lo = mid + 1
+                    else:
+                        top = mid
+                d = lo
+            pos[i] = q + d
+            from_sorted[i] = True
+        for i in range(len(ranks)):
+            if from_sorted[i]:
+                keys[i] = sorted_[pos[i]]
+
+    @_njit
+    def _nb_update(
+        slot, idx, keys, cur, new_keys, sorted_, fence, stale, recent, above, last_keys, last_pos
+    ):  # pragma: no cover - compiled
+        """``NumpyRankOrder._move`` (the body of ``set_keys``), compiled.
+
+        ``cur`` is ``np.sort(slot[idx])``: the flagged (recent) keys in key
+        order, then the empty slots (-1), then the sorted-array keys in key
+        order; ``new_keys`` is ``np.sort(keys)``. Updates ``slot`` in place and
+        returns the new stale positions, recent keys and above counts and the
+        number of slots that were empty. The merges gallop over the long
+        arrays and copy the runs between the (few) changes.
+        """
+        k, m, nd = len(idx), len(recent), len(stale)
+        n_recent = 0
+        while n_recent < k and cur[n_recent] < -1:
+            n_recent += 1
+        e = n_recent
+        while e < k and cur[e] == -1:
+            e += 1
+        added = e - n_recent
+        n_sorted = k - e
+        for i in range(k):
+            slot[idx[i]] = keys[i] | _NB_FLAG
+        # positions of the entries turning stale: from the last sample, else searched
+        pos = np.empty(n_sorted, np.int64)
+        nl, j, n_miss = len(last_keys), 0, 0
+        for i in range(n_sorted):
+            x = cur[e + i]
+            j = _nb_gallop(last_keys, j, nl, x)
+            if j < nl and last_keys[j] == x:
+                pos[i] = last_pos[j]
+            else:
+                pos[i] = -1
+                n_miss += 1
+        if n_miss:
+            miss = np.empty(n_miss, np.int64)
+            at = 0
+            for i in range(n_sorted):
+                if pos[i] < 0:
+                    miss[at] = cur[e + i]
+                    at += 1
+            found = np.empty(n_miss, np.int64)
+            _nb_search(sorted_, fence, miss, found)
+            at = 0
+            for i in range(n_sorted):
+                if pos[i] < 0:
+                    pos[i] = found[at]
+                    at += 1
+        # merge the new stale positions in; valid_above[b]: valid entries above
+        # the b-th new stale entry (before it turns stale)
+        new_stale = np.empty(nd + n_sorted, np.int32)
+        valid_above = np.empty(n_sorted, np.int64)
+        a, o = 0, 0
+        for b in range(n_sorted):
+            p = pos[b]
+            end = _nb_gallop(stale, a, nd, p)
+            for q in range(a, end):
+                new_stale[o + q - a] = stale[q]
+            o += end - a
+            a = end
+            valid_above[b] = p - a
+            new_stale[o] = p
+            o += 1
+        for q in range(a, nd):
+            new_stale[o + q - a] = stale[q]
+        nd += n_sorted
+        # the new keys: insertion points in the sorted array, minus the stale ones above
+        ins = np.empty(k, np.int64)
+        _nb_search(sorted_, fence, new_keys, ins)
+        new_above = np.empty(k, np.int32)
+        d = 0
+        for i in range(k):
+            d = _nb_gallop(new_stale, d, nd, ins[i])
+            new_above[i] = ins[i] - d
+        # recent set: drop the updated recent keys (cur[:n_recent], flag cleared,
+        # in key order), merge the new ones in; an old recent entry loses one
+        # "above" per new stale entry ranked above it (valid_above < above)
+        out_m = m - n_recent + k
+        out_recent = np.empty(out_m, np.int64)
+        out_above = np.empty(out_m, np.int32)
+        a, b, r, o, c = 0, 0, 0, 0, 0
+        while True:
+            xn = new_keys[b] if b < k else _NB_KEY_MASK
+            xd = (cur[r] & _NB_KEY_MASK) if r < n_recent else _NB_KEY_MASK
+            x = min(xn, xd)
+            end = _nb_gallop(recent, a, m, x)
+            for q in range(a, end):
+                av = above[q]
+                while c < n_sorted and valid_above[c] < av:
+                    c += 1
+                out_recent[o] = recent[q]
+                out_above[o] = av - c
+                o += 1
+            a = end
+            if x == _NB_KEY_MASK:
+                break
+            if xd < xn:
+                a += 1  # recent[a] == xd: dropped
+                r += 1
+            else:
+                out_recent[o] = xn
+                out_above[o] = new_above[b]
+                o += 1
+                b += 1
+        return new_stale, out_recent, out_above, added
+
+    @_njit
+    def _nb_keys(comp, value, eps):  # pragma: no cover - compiled
+        """The update's unique slots and their keys, from ``comp = sort(index * n + position)``.
+
+        The last position of each slot wins (as in the numpy path). Returns
+        the slots (sorted), their keys, the largest kept value and whether
+        every ``value + eps`` fits in float32.
+        """
+        n = len(comp)
+        slots = np.empty(n, np.int64)
+        stored = np.empty(n, np.float32)
+        vmax = -np.inf
+        u = 0
+        for i in range(n):
+            slot = comp[i] // n
+            if i + 1 < n and comp[i + 1] // n == slot:
+                continue
+            v = value[comp[i] % n]
+            vmax = max(vmax, v)
+            slots[u] = slot
+            stored[u] = np.float32(v + eps) + np.float32(0.0)  # -0.0 becomes +0.0
+            u += 1
+        bits = stored.view(np.int32)
+        keys = np.empty(u, np.int64)
+        finite = True
+        for i in range(u):
+            finite &= np.isfinite(stored[i])
+            keys[i] = ((_NB_TOP - np.int64(bits[i])) << SLOT_BITS) | slots[i]
+        return slots[:u], keys, vmax, finite
+
+    @_njit
+    def _nb_fold(sorted_, stale, recent, above, out, slot):  # pragma: no cover - compiled
+        """Writes the valid sorted-array entries merged with the recent ones into ``out``.
+
+        Recent entry ``j`` goes to ``out[j + above[j]]``, the runs of valid
+        entries between them are copied (the loops stay short and branch-free,
+        which matters at ~30 entries per run), and the new fence
+        (``out[16 b + 15]``) is read off the copied runs while they are in cache.
+        """
+        ns, nd, m, n_out = len(sorted_), len(stale), len(recent), len(out)
+        fence = np.empty(n_out // 16, np.int64)
+        s, d, o = 0, 0, 0
+        nxt = stale[0] if nd else ns  # the next stale position
+        for j in range(m + 1):
+            target = j + above[j] if j < m else n_out
+            while o < target:
+                while s == nxt:
+                    s += 1
+                    d += 1
+                    nxt = stale[d] if d < nd else ns
+                cnt = min(nxt - s, target - o)
+                src = sorted_[s : s + cnt]
+                dst = out[o : o + cnt]
+                for q in range(cnt):
+                    dst[q] = src[q]
+                f = o >> 4
+                while 16 * f + 15 < o + cnt:
+                    fence[f] = src[16 * f + 15 - o]
+                    f += 1
+                o += cnt
+                s += cnt
+            if j < m:
+                out[o] = recent[j]
+                slot[recent[j] & _NB_SLOT_MASK] = recent[j]
+                if o & 15 == 15:
+                    fence[o >> 4] = recent[j]
+                o += 1
+        return fence
+
+
+class NumbaRankOrder(RankOrder):
+    """The numba-compiled twin of :class:`~agv_torchrl.data.rank.order.NumpyRankOrder`.
+
+    Same state, same results (the kernels above); needs numba to run.
+    """
+
+    backend = "numba"
+
+    def keys_of(
+        self, idx: np.ndarray, value: np.ndarray, eps: float
+    ) -> tuple[np.ndarray, np.ndarray, float, bool]:
+        n = idx.shape[0]
+        comp = idx * n + np.arange(n, dtype=np.int64)
+        comp.sort()
+        return _nb_keys(comp, np.ascontiguousarray(value), eps)
+
+    def search(self, keys: np.ndarray) -> np.ndarray:
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        out = np.empty(len(keys), dtype=np.int64)
+        _nb_search(self.sorted, self.fence_array(), keys, out)
+        return out.astype(POS)
+
+    def _move(self, idx: np.ndarray, keys: np.ndarray) -> None:
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        # numpy's (vectorised) sorts beat numba's quicksort on these small arrays
+        self.stale, self.recent, self.above, added = _nb_update(
+            self.slot,
+            idx,
+            keys,
+            np.sort(self.slot[idx]),
+            np.sort(keys),
+            self.sorted,
+            self.fence_array(),
+            self.stale,
+            self.recent,
+            self.above,
+            self.last_keys,
+            self.last_pos,
+        )
+        self.n += added
+
+    def _merge(self, out: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return _nb_fold(self.sorted, self.stale, self.recent, self.above, out, self.slot)
+
+    def keys_at_ranks(self, ranks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # one forward pass over the sorted ranks
+        ranks = np.ascontiguousarray(ranks, dtype=np.int64)
+        keys = np.empty(len(ranks), dtype=np.int64)
+        pos = np.empty(len(ranks), dtype=POS)
+        from_sorted = np.empty(len(ranks), dtype=bool)
+        _nb_locate(ranks, self.recent, self.above, self.stale, self.sorted, keys, pos, from_sorted)
+        return keys, pos, from_sorted

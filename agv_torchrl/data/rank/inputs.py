@@ -1,0 +1,76 @@
+"""What ``RankPrioritizedSampler.update_priority`` accepts: indices and priorities, as numpy."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from torchrl.data.replay_buffers.storages import Storage
+
+
+def flat_index(index: Any, storage: Storage | None) -> np.ndarray:
+    """``index`` as a flat int64 numpy array of slots (-1: no write), see ``update_priority``."""
+    if isinstance(index, tuple):
+        index = torch.stack([torch.as_tensor(i) for i in index], -1)
+    if isinstance(index, np.ndarray):
+        index = torch.from_numpy(index)
+    index = torch.as_tensor(index)
+    if index.is_floating_point() or index.is_complex() or index.dtype == torch.bool:
+        raise TypeError(f"index must hold integers, got dtype {index.dtype}")
+    if index.ndim == 0:
+        index = index.reshape(1)
+    index = index.detach().to("cpu", torch.int64)
+    if index.ndim > 1:
+        if storage is None or getattr(storage, "ndim", 1) < 2:
+            raise RuntimeError(
+                "update_priority got a multi-dimensional index: pass the storage "
+                "(storage=...) so that it can be flattened."
+            )
+        shape = tuple(storage.shape)
+        rows = index.reshape(-1, index.shape[-1]).numpy()
+        valid = (rows >= 0).all(-1)
+        flat = np.full(rows.shape[0], -1, dtype=np.int64)
+        if valid.any():
+            flat[valid] = np.ravel_multi_index(tuple(rows[valid].T), shape)
+        return flat
+    return index.numpy()
+
+
+def priority_values(
+    priority: Any, n: int, reduce: Callable[[torch.Tensor], torch.Tensor]
+) -> np.ndarray:
+    """``priority`` as ``n`` float64 values: a number is repeated, ``[n, ...]`` is reduced."""
+    p = torch.as_tensor(priority).detach()
+    if p.is_complex() or p.dtype == torch.bool:
+        raise TypeError(f"priority must be real, got dtype {p.dtype}")
+    if p.numel() == 1 and (n != 1 or p.ndim <= 1):
+        return np.full(n, float(p.reshape(())), dtype=np.float64)
+    if p.ndim >= 1 and p.shape[0] == n:
+        if p.ndim > 1:
+            p = reduce(p)
+    elif p.numel() == n:
+        p = p.reshape(n)
+    else:
+        raise ValueError(
+            f"priority should be a number, a [n] or a [n, ...] tensor for n={n} "
+            f"indices, got a tensor of shape {tuple(p.shape)}"
+        )
+    return p.to("cpu", torch.float64).numpy()
+
+
+def check_values(value: np.ndarray, idx: np.ndarray) -> None:
+    """Raises a ``ValueError`` unless every value is finite and non-negative."""
+    if np.isfinite(value).all() and value.min() >= 0:
+        return
+    nan, inf = np.isnan(value), np.isinf(value)
+    neg = value < 0
+    bad = nan | inf | neg
+    first = int(np.flatnonzero(bad)[0])
+    raise ValueError(
+        "priorities must be finite and non-negative (use |TD error|): got "
+        f"{int(nan.sum())} NaN, {int(inf.sum())} infinite and {int(neg.sum())} negative "
+        f"value(s), e.g. {value[first]} for index {int(idx[first])}; "
+        "no priority was changed"
+    )

@@ -1,0 +1,42 @@
+"""The simulation state of a batch of worlds."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+
+
+@dataclass(slots=True)
+class World:
+    """The simulation state of every world, batch-first.
+
+    Its tensors are never written in place: each step and each reset binds new
+    ones, so the env hands them out in its tensordicts without copies (and a
+    plain container keeps ``nn.Module.__setattr__`` out of the step).
+    """
+
+    CLEARED: ClassVar[tuple[str, ...]] = (
+        "speed",
+        "steering",
+        "reached",
+        "collided",
+        "ep_steps",
+        "ep_collisions",
+        "ep_reward",
+    )
+
+    pos: torch.Tensor  # [B, n, 2]
+    heading: torch.Tensor  # [B, n]
+    speed: torch.Tensor  # [B, n]
+    steering: torch.Tensor  # [B, n], bicycle only
+    target: torch.Tensor  # [B, n, 2]
+    reached: torch.Tensor  # [B, n] bool: parked at its target
+    collided: torch.Tensor  # [B, n] bool, at the last step
+    obstacles: torch.Tensor  # [B, M, 2], static then moving
+    obstacle_vel: torch.Tensor  # [B, M, 2]
+    ep_steps: torch.Tensor  # [B, n] int64: the world's step count, per AGV
+    ep_collisions: torch.Tensor  # [B, n] int64
+    ep_reward: torch.Tensor  # [B, n]
+    distance: torch.Tensor  # [B, n]: to the target, at the last observation

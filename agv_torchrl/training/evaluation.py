@@ -1,0 +1,113 @@
+"""Deterministic evaluation on seeded, held-out worlds: of a policy, and of a checkpoint."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from agv_torchrl.envs import AGVEnv
+from agv_torchrl.envs.metrics import episode_metrics, summarize
+from agv_torchrl.envs.rendering import render_frames, write_gif
+from agv_torchrl.training.checkpoint import load_checkpoint
+from agv_torchrl.training.run_dir import RunDir, run_dir_of
+
+#: worlds simulated at once by :func:`evaluate_checkpoint` (more episodes run in chunks)
+CHECKPOINT_EVAL_WORLDS = 1000
+
+
+@torch.no_grad()
+def evaluate_policy(policy, env: AGVEnv, *, episodes: int, seed: int) -> dict[str, torch.Tensor]:
+    """Per-episode metrics of ``episodes`` deterministic episodes on seeded worlds.
+
+    ``env`` must have ``terminate_on_completion=False`` so that each world runs
+    exactly one ``max_steps`` episode; worlds are run in chunks of ``env.num_envs``.
+
+    Examples:
+        >>> from agv_torchrl.baselines import PotentialFieldPolicy
+        >>> env = AGVEnv(num_envs=50, n_agents=2, seed=0, terminate_on_completion=False)
+        >>> m = evaluate_policy(PotentialFieldPolicy(env), env, episodes=100, seed=7)
+        >>> m["coverage"].shape, bool(m["coverage"].mean() > 0.9)
+        (torch.Size([100]), True)
+    """
+    if env.terminate_on_completion:
+        raise ValueError("evaluate_policy needs an env with terminate_on_completion=False")
+    env.set_seed(seed)
+    chunks = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(math.ceil(episodes / env.num_envs)):
+            rollout = env.rollout(env.max_steps, policy, break_when_any_done=False)
+            chunks.append(episode_metrics(rollout))
+    return {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0]}
+
+
+def default_out_dir(checkpoint: str | Path, seed: int, episodes: int) -> Path:
+    """Where ``agv-eval`` writes without ``out_dir``: beside the run's own ``eval.json``.
+
+    Examples:
+        >>> default_out_dir("runs/a/checkpoints/last.pt", 7, 100).as_posix()
+        'runs/a/evaluations/last_seed7_episodes100'
+    """
+    return RunDir(run_dir_of(checkpoint)).evaluation(checkpoint, seed, episodes)
+
+
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    *,
+    episodes: int = 1000,
+    seed: int = 2_000_003,
+    gif_episodes: int = 3,
+    out_dir: str | Path | None = None,
+    device: str | None = None,
+) -> dict:
+    """Evaluates a checkpoint on ``episodes`` held-out worlds; writes ``eval.json`` (and a GIF).
+
+    Args:
+        checkpoint: a ``.pt`` file written by ``agv-train``, or its run directory.
+        episodes: held-out evaluation episodes (one world each).
+        seed: the evaluation worlds' seed.
+        gif_episodes: episodes drawn into ``eval.gif`` (0: no GIF).
+        out_dir: where ``eval.json`` and ``eval.gif`` go (default:
+            :func:`default_out_dir`, inside the run).
+        device: where the policy and the worlds run (default: the run's device).
+
+    Returns:
+        The summary: mean and 95% half-width of reward, coverage, collision rate,
+        and ``out_dir``.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes!r}: expected an integer >= 1")
+    if gif_episodes < 0:
+        raise ValueError(f"gif_episodes={gif_episodes!r}: expected an integer >= 0")
+    trained = load_checkpoint(checkpoint, device=device)
+    state_path = trained.path
+    env = trained.make_env(
+        num_envs=min(episodes, CHECKPOINT_EVAL_WORLDS),
+        seed=seed,
+        terminate_on_completion=False,
+        validate_actions=False,
+    )
+    summary = summarize(evaluate_policy(trained.policy, env, episodes=episodes, seed=seed))
+    summary.update(
+        checkpoint=str(state_path),
+        seed=seed,
+        algo=trained.config.algo.name,
+        n_agents=trained.config.env.n_agents,
+        train_episodes=trained.counters["episode"],
+    )
+    out = Path(out_dir) if out_dir is not None else default_out_dir(state_path, seed, episodes)
+    out.mkdir(parents=True, exist_ok=True)
+    summary["out_dir"] = str(out)
+    (out / "eval.json").write_text(json.dumps(summary, indent=2))
+    if gif_episodes:
+        gif_env = trained.make_env(num_envs=gif_episodes, seed=seed, terminate_on_completion=False)
+        with torch.no_grad():
+            rollout = gif_env.rollout(gif_env.max_steps, trained.policy)
+        frames = []
+        for world in range(gif_episodes):
+            frames += render_frames(rollout, world=world, **gif_env.render_options)
+        summary["gif"] = str(write_gif(frames, out / "eval.gif"))
+    return summary

@@ -1,0 +1,207 @@
+"""The run directory's format: where every file of a run lives, and the metrics file.
+
+One :class:`RunDir` names every path a run writes; ``agv-train`` (the
+:class:`~agv_torchrl.training.Trainer`), ``agv-eval`` and ``agv-report`` all go
+through it::
+
+    RUN/
+      .hydra/config.yaml        the composed config (written by Hydra)
+      metrics.csv               one row per batch (METRIC_COLUMNS)
+      curves.png                training curves
+      timings.json              wall seconds per phase
+      eval.json, eval.gif       the final held-out evaluation (what agv-report reads)
+      checkpoints/              episode_N.pt, last.pt, last_buffer/ (the replay buffer)
+      evaluations/<ckpt>_seed<S>_episodes<N>/   later agv-eval runs
+      logs/                     TorchRL logger output (logger=csv|tensorboard)
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+#: The columns of ``metrics.csv``, in order (empty where a row has no value).
+METRIC_COLUMNS = (
+    "episode",
+    "frames",
+    "updates",
+    "reward",
+    "coverage",
+    "collision_rate",
+    "loss_actor",
+    "loss_value",
+    "fps",
+    "eval_reward",
+    "eval_coverage",
+    "eval_collision_rate",
+)
+
+
+class RunDir:
+    """The paths of one run, and its ``metrics.csv``.
+
+    Args:
+        root: the run directory.
+
+    Examples:
+        >>> import tempfile
+        >>> run = RunDir(tempfile.mkdtemp())
+        >>> run.last_checkpoint.relative_to(run.root).as_posix()
+        'checkpoints/last.pt'
+        >>> run.append_metrics({"episode": 100, "reward": 1.5})
+        >>> run.append_metrics({"episode": 200, "reward": 2.5})
+        >>> run.truncate_metrics(after_episode=100)
+        1
+        >>> read_metrics(run.metrics)["reward"]
+        [1.5]
+    """
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    def __repr__(self) -> str:
+        return f"RunDir({str(self.root)!r})"
+
+    # ------------------------------------------------------------------ paths
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.csv"
+
+    @property
+    def curves(self) -> Path:
+        return self.root / "curves.png"
+
+    @property
+    def timings(self) -> Path:
+        return self.root / "timings.json"
+
+    @property
+    def final_eval(self) -> Path:
+        """``eval.json``: the held-out evaluation written at the end of training."""
+        return self.root / "eval.json"
+
+    @property
+    def hydra_config(self) -> Path:
+        return self.root / ".hydra" / "config.yaml"
+
+    @property
+    def overrides(self) -> Path:
+        return self.root / ".hydra" / "overrides.yaml"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / "checkpoints"
+
+    @property
+    def last_checkpoint(self) -> Path:
+        return self.checkpoints / "last.pt"
+
+    @property
+    def logs(self) -> Path:
+        return self.root / "logs"
+
+    def checkpoint(self, name: str) -> Path:
+        """``checkpoints/<name>.pt``."""
+        return self.checkpoints / f"{name}.pt"
+
+    def evaluation(self, checkpoint: str | Path, seed: int, episodes: int) -> Path:
+        """Where ``agv-eval`` writes for one checkpoint, seed and episode count.
+
+        One folder each, so re-evaluating never replaces the final evaluation
+        that training wrote (which ``agv-report`` reads).
+
+        Examples:
+            >>> RunDir("runs/a").evaluation("runs/a/checkpoints/last.pt", 7, 100).as_posix()
+            'runs/a/evaluations/last_seed7_episodes100'
+        """
+        return self.root / "evaluations" / f"{Path(checkpoint).stem}_seed{seed}_episodes{episodes}"
+
+    # ----------------------------------------------------------- metrics.csv
+    def append_metrics(self, row: dict) -> None:
+        """Appends one row (missing columns stay empty); writes the header first."""
+        new = not self.metrics.exists()
+        self.root.mkdir(parents=True, exist_ok=True)
+        with self.metrics.open("a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+            if new:
+                writer.writeheader()
+            writer.writerow({k: row.get(k, "") for k in METRIC_COLUMNS})
+
+    def truncate_metrics(self, *, after_episode: int) -> int:
+        """Drops the rows logged after ``after_episode`` (redone on resume); returns how many."""
+        if not self.metrics.exists():
+            return 0
+        with self.metrics.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        kept = [r for r in rows if int(float(r["episode"])) <= after_episode]
+        if len(kept) < len(rows):
+            log.info(
+                "metrics.csv: dropping %d rows after episode %d",
+                len(rows) - len(kept),
+                after_episode,
+            )
+            with self.metrics.open("w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
+                writer.writeheader()
+                writer.writerows({k: r.get(k, "") for k in METRIC_COLUMNS} for r in kept)
+        return len(rows) - len(kept)
+
+
+def run_dir_of(checkpoint: str | Path) -> Path:
+    """The run directory a checkpoint (a ``.pt`` file or a run directory) belongs to.
+
+    Examples:
+        >>> run_dir_of("outputs/run/checkpoints/last.pt").as_posix()
+        'outputs/run'
+        >>> run_dir_of("models/best.pt").as_posix()  # not inside a run: its own folder
+        'models'
+    """
+    path = Path(checkpoint)
+    if path.suffix == ".pt":
+        path = path.parent
+    return path.parent if path.name == "checkpoints" else path
+
+
+def read_metrics(path: str | Path) -> dict[str, list[float]]:
+    """Reads ``metrics.csv`` into columns of floats (empty cells become NaN).
+
+    Examples:
+        >>> import tempfile, os
+        >>> p = os.path.join(tempfile.mkdtemp(), "m.csv")
+        >>> _ = open(p, "w").write("episode,eval_coverage\\n100,\\n200,0.5\\n")
+        >>> read_metrics(p)["eval_coverage"]
+        [nan, 0.5]
+    """
+    with Path(path).open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{str(path)!r} has no rows")
+    return {
+        key: [float(r[key]) if r[key] not in ("", None) else math.nan for r in rows]
+        for key in rows[0]
+    }
+
+
+def final_eval_problem(summary: dict, *, train_episodes: int, episodes: int, seed: int):
+    """Why an ``eval.json`` is not the run's final evaluation (``None`` if it is).
+
+    The final evaluation is of the last checkpoint (``train_episodes``), on
+    ``eval.final_episodes`` worlds seeded by ``eval.final_seed``.
+
+    Examples:
+        >>> final_eval_problem({"train_episodes": 8, "episodes": 10, "seed": 3},
+        ...                    train_episodes=8, episodes=10, seed=3) is None
+        True
+        >>> final_eval_problem({"train_episodes": 4, "episodes": 10, "seed": 3},
+        ...                    train_episodes=8, episodes=10, seed=3)[:38]
+        "eval.json is not the run's final evalu"
+    """
+    expected = {"train_episodes": train_episodes, "episodes": episodes, "seed": seed}
+    found = {k: summary.get(k) for k in expected}
+    if found == expected:
+        return None
+    return f"eval.json is not the run's final evaluation (found {found}, expected {expected})"

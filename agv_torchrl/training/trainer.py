@@ -1,0 +1,444 @@
+"""The training loop: collect, update, evaluate, log, checkpoint.
+
+Plain Python (no Hydra): ``agv-train`` composes the config and calls
+:class:`Trainer`. One batch is one episode of each of the ``train.num_envs``
+worlds (the training env runs with ``terminate_on_completion=False``, so every
+episode lasts ``max_steps`` and the worlds stay in lockstep); after each batch
+the learner does one update per ``train.update_every`` collected transitions.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import signal
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.data import PrioritizedSampler
+from torchrl.envs.utils import ExplorationType
+from torchrl.objectives import SoftUpdate
+from torchrl.record.loggers import get_logger
+
+from agv_torchrl.config import Config
+from agv_torchrl.envs import AGVEnv
+from agv_torchrl.envs.metrics import episode_metrics, summarize
+from agv_torchrl.objectives import add_agent_done
+from agv_torchrl.training.builders import make_buffer, make_env, make_learner, make_optimizers
+from agv_torchrl.training.checkpoint import (
+    FORMAT_VERSION,
+    buffer_beside,
+    check_same_run,
+    read_checkpoint,
+    write_checkpoint,
+)
+from agv_torchrl.training.curves import plot_training_curves
+from agv_torchrl.training.evaluation import evaluate_checkpoint, evaluate_policy
+from agv_torchrl.training.run_dir import RunDir
+
+log = logging.getLogger(__name__)
+
+#: the periodic evaluation's worlds are simulated this many at a time at most
+PERIODIC_EVAL_WORLDS = 500
+#: what stays out of the replay buffer: ground truth, obstacle positions, collector ids
+UNREPLAYED_KEYS = (
+    ("agents", "info"),
+    ("next", "agents", "info"),
+    "obstacles",
+    ("next", "obstacles"),
+    "collector",
+)
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised when a loss becomes NaN or infinite; the last good checkpoint is kept.
+
+    Examples:
+        >>> issubclass(NonFiniteLossError, RuntimeError)
+        True
+    """
+
+
+@dataclass
+class Counters:
+    """How far a run has got; saved in every checkpoint.
+
+    Attributes:
+        episode: episodes collected (over all worlds).
+        frames: transitions collected.
+        updates: gradient updates done.
+        pending: transitions collected since learning started that no update has
+            consumed yet (one update per ``train.update_every``).
+
+    Examples:
+        >>> c = Counters.from_dict({"episode": 4, "frames": 100, "batches": 1})
+        >>> c.episode, c.updates  # keys of older checkpoints that are not counters are ignored
+        (4, 0)
+    """
+
+    episode: int = 0
+    frames: int = 0
+    updates: int = 0
+    pending: int = 0
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Counters:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: int(v) for k, v in data.items() if k in names})
+
+
+def flatten_batch(batch: TensorDictBase) -> TensorDictBase:
+    """The collector's postproc: ``[worlds, time]`` to ``[transitions]``, done flags per AGV."""
+    return add_agent_done(batch.reshape(-1))
+
+
+class Trainer:
+    """Trains one algorithm on one scenario and writes everything to ``run_dir``.
+
+    The setup reads as its table of contents: :meth:`_setup_envs`,
+    :meth:`_setup_learner`, :meth:`_setup_buffer`, :meth:`_setup_collector`,
+    :meth:`_setup_logger`, then :meth:`_resume` when ``cfg.resume`` is set.
+    :meth:`state_dict` / :meth:`load_state_dict` hold everything a resumed run
+    needs to continue exactly (networks, targets, optimisers, counters, RNGs);
+    the files are :mod:`~agv_torchrl.training.checkpoint`'s business.
+
+    Args:
+        cfg: the validated run config.
+        run_dir: where ``metrics.csv``, ``curves.png``, checkpoints and logs go.
+        env_factory: builds the training and evaluation envs, called like
+            :func:`~agv_torchrl.training.make_env` (``(cfg, *, num_envs, seed,
+            **overrides)``); pass one to train on an ``AGVEnv`` subclass of your
+            own. Default: :func:`~agv_torchrl.training.make_env`.
+
+    Examples:
+        >>> import tempfile
+        >>> trainer = Trainer(Config(), tempfile.mkdtemp())
+        >>> trainer.counters, type(trainer.loss).__name__
+        (Counters(episode=0, frames=0, updates=0, pending=0), 'MADDPGLoss')
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        run_dir: str | Path,
+        *,
+        env_factory: Callable[..., AGVEnv] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.run = RunDir(run_dir)
+        self.run.root.mkdir(parents=True, exist_ok=True)
+        self.counters = Counters()
+        #: wall seconds spent collecting, sampling, learning (priority updates included)
+        #: and evaluating; written to ``timings.json`` at the end
+        self.timings: dict[str, float] = {}
+        self._stop_signal: int | None = None
+        torch.manual_seed(cfg.seed)
+        self._setup_envs(make_env if env_factory is None else env_factory)
+        self._setup_learner()
+        self._setup_buffer()
+        self._setup_collector()
+        if cfg.resume:
+            self._resume(cfg.resume)
+        self._setup_logger()
+
+    # ------------------------------------------------------------------ setup
+    def _setup_envs(self, env_factory: Callable[..., AGVEnv]) -> None:
+        cfg = self.cfg
+        self.env = env_factory(
+            cfg, num_envs=cfg.train.num_envs, seed=cfg.seed, terminate_on_completion=False
+        )
+        self.eval_env = env_factory(
+            cfg,
+            num_envs=min(cfg.eval.episodes, PERIODIC_EVAL_WORLDS),
+            seed=cfg.eval.seed,
+            terminate_on_completion=False,
+            validate_actions=False,
+        )
+        self.frames_per_batch = cfg.train.num_envs * self.env.max_steps
+
+    def _setup_learner(self) -> None:
+        learner = make_learner(self.cfg, self.env)
+        self.actor, self.explore, self.critic, self.loss = (
+            learner.actor,
+            learner.explore,
+            learner.critic,
+            learner.loss,
+        )
+        self.target_updater = SoftUpdate(self.loss, tau=self.cfg.algo.tau)
+        self.optim_actor, self.optim_critic = make_optimizers(self.cfg, self.loss)
+
+    def _setup_buffer(self) -> None:
+        self.buffer_rng = torch.Generator().manual_seed(self.cfg.seed)
+        self.buffer = make_buffer(self.cfg, generator=self.buffer_rng)
+
+    def _setup_collector(self) -> None:
+        self.collector = Collector(
+            self.env,
+            self.explore,
+            frames_per_batch=self.frames_per_batch,
+            total_frames=-1,
+            reset_at_each_iter=True,
+            exploration_type=ExplorationType.RANDOM,
+            postproc=flatten_batch,
+            auto_register_policy_transforms=False,  # the actors are stateless
+        )
+
+    def _setup_logger(self) -> None:
+        """A TorchRL logger (``logger.backend``) besides ``metrics.csv``, or none."""
+        backend = self.cfg.logger.backend
+        self.logger = None
+        if backend == "none":
+            return
+        if backend in ("tensorboard", "wandb") and importlib.util.find_spec(backend) is None:
+            raise ImportError(
+                f"logger.backend={backend!r} needs the {backend!r} package: "
+                f"pip install 'agv-torchrl[{backend}]' (or use logger=csv)"
+            )
+        name = f"{self.cfg.algo.name}_seed{self.cfg.seed}"
+        if backend == "wandb":
+            kwargs = {
+                "project": self.cfg.logger.project,
+                "offline": self.cfg.logger.wandb_mode == "offline",
+            }
+            self.logger = get_logger("wandb", str(self.run.root), name, wandb_kwargs=kwargs)
+        else:
+            self.logger = get_logger(backend, str(self.run.logs), name)
+
+    # ------------------------------------------------------------- state
+    def state_dict(self) -> dict:
+        """Everything a checkpoint holds: config, networks, optimisers, counters, RNGs."""
+        return {
+            "format_version": FORMAT_VERSION,
+            "config": self.cfg.to_dict(),
+            "loss": self.loss.state_dict(),
+            "optim_actor": self.optim_actor.state_dict(),
+            "optim_critic": self.optim_critic.state_dict(),
+            "counters": asdict(self.counters),
+            "torch_rng": torch.get_rng_state(),
+            "env_rng": self.env.rng.get_state(),
+            "buffer_rng": self.buffer_rng.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores what :meth:`state_dict` returned (the replay buffer is loaded apart).
+
+        The RNG states are restored last, so the next batch starts exactly where
+        the interrupted run would have gone on.
+        """
+        self.loss.load_state_dict(state["loss"])
+        self.optim_actor.load_state_dict(state["optim_actor"])
+        self.optim_critic.load_state_dict(state["optim_critic"])
+        self.counters = Counters.from_dict(state["counters"])
+        self.collector.update_policy_weights_()  # its copy of the exploration policy
+        self.buffer_rng.set_state(state["buffer_rng"])
+        self.env.rng.set_state(state["env_rng"])
+        torch.set_rng_state(state["torch_rng"])
+
+    def _resume(self, path: str | Path) -> None:
+        state = read_checkpoint(path)
+        check_same_run(state, self.cfg.to_dict())
+        buffer_dir = buffer_beside(state)
+        if buffer_dir is not None:
+            self.buffer.loads(buffer_dir)
+        else:
+            log.warning("no replay buffer next to %s: resuming with an empty buffer", state["path"])
+        self.load_state_dict(state)
+        self.run.truncate_metrics(after_episode=self.counters.episode)
+
+    def save(self, name: str) -> Path:
+        """Writes ``checkpoints/<name>.pt`` and ``checkpoints/last.pt`` (with the buffer)."""
+        buffer = self.buffer if self.cfg.checkpoint.save_buffer else None
+        return write_checkpoint(self.state_dict(), self.run, name, buffer=buffer)
+
+    # -------------------------------------------------------------- the loop
+    def _update(self) -> dict[str, float]:
+        with self._timed("sample"):
+            batch = self.buffer.sample()
+        with self._timed("learn"):
+            return self._learn(batch)
+
+    def _learn(self, batch: TensorDictBase) -> dict[str, float]:
+        losses = self.loss(batch)
+        for name in ("loss_value", "loss_actor"):
+            if not torch.isfinite(losses[name]):
+                raise NonFiniteLossError(
+                    f"{name} is {losses[name].item()} at update {self.counters.updates} "
+                    f"(episode {self.counters.episode}); the last good checkpoint in "
+                    f"{self.run.checkpoints} is kept"
+                )
+        # the actor loss reads detached critic parameters and the value loss only target
+        # actors, so one backward pass gives each optimiser exactly its own gradient
+        self.optim_critic.zero_grad()
+        self.optim_actor.zero_grad()
+        (losses["loss_value"] + losses["loss_actor"]).backward()
+        for optim in (self.optim_critic, self.optim_actor):
+            torch.nn.utils.clip_grad_norm_(
+                optim.param_groups[0]["params"], self.cfg.algo.max_grad_norm
+            )
+            optim.step()
+        self.target_updater.step()
+        # per-AGV |delta| [batch, n_agents]; the buffer reduces it over AGVs itself
+        with self._timed("priority"):
+            self.buffer.update_tensordict_priority(batch)
+        self.counters.updates += 1
+        return {
+            "loss_actor": losses["loss_actor"].item(),
+            "loss_value": losses["loss_value"].item(),
+        }
+
+    @contextmanager
+    def _timed(self, name: str):
+        """Adds the wall time of the block to ``self.timings[name]`` (seconds)."""
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - start
+
+    def _anneal_beta(self) -> None:
+        if isinstance(self.buffer.sampler, PrioritizedSampler):
+            self.buffer.sampler.beta = self.cfg.buffer.beta_at(self.counters.episode)
+
+    def _process_batch(self, data: TensorDictBase) -> dict:
+        self.buffer.extend(data.exclude(*UNREPLAYED_KEYS))
+        self.counters.frames += data.numel()
+        self.counters.episode += self.cfg.train.num_envs
+        row = {"episode": self.counters.episode, "frames": self.counters.frames}
+        row.update(
+            {
+                k: v
+                for k, v in summarize(episode_metrics(data)).items()
+                if k in ("reward", "coverage", "collision_rate")
+            }
+        )
+        losses = []
+        if self.counters.frames >= self.cfg.train.start_after:
+            self.counters.pending += data.numel()
+            self._anneal_beta()
+            while self.counters.pending >= self.cfg.train.update_every:
+                self.counters.pending -= self.cfg.train.update_every
+                losses.append(self._update())
+        if losses:
+            # the collector runs its own copy of the policy: hand it the new weights
+            self.collector.update_policy_weights_()
+            row["loss_actor"] = sum(x["loss_actor"] for x in losses) / len(losses)
+            row["loss_value"] = sum(x["loss_value"] for x in losses) / len(losses)
+        row["updates"] = self.counters.updates
+        return row
+
+    def _crossed(self, interval: int, before: int) -> bool:
+        return interval > 0 and before // interval != self.counters.episode // interval
+
+    def evaluate(self) -> dict[str, float]:
+        """Deterministic evaluation on the held-out seeds (``eval.seed``)."""
+        metrics = evaluate_policy(
+            self.actor, self.eval_env, episodes=self.cfg.eval.episodes, seed=self.cfg.eval.seed
+        )
+        return summarize(metrics)
+
+    def _log(self, row: dict) -> None:
+        self.run.append_metrics(row)
+        if self.logger is not None:
+            for key, value in row.items():
+                if key != "episode" and value != "" and value is not None:
+                    self.logger.log_scalar(key, float(value), step=row["episode"])
+
+    def train(self) -> dict:
+        """Runs until ``train.episodes``; returns the last row of metrics plus the run paths."""
+        from tqdm.auto import tqdm
+
+        cfg = self.cfg
+        previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+        def on_signal(signum, frame):  # finish the batch, checkpoint, stop
+            self._stop_signal = signum
+
+        for s in previous:
+            try:
+                signal.signal(s, on_signal)
+            except ValueError:  # not the main thread (e.g. a joblib worker)
+                previous = {}
+                break
+        bar = tqdm(
+            total=cfg.train.episodes,
+            initial=self.counters.episode,
+            unit="ep",
+            disable=not cfg.train.progress,
+            dynamic_ncols=True,
+        )
+        row: dict = {}
+        start, start_frames = time.perf_counter(), self.counters.frames
+        batches = iter(self.collector)
+        try:
+            while True:
+                with self._timed("collect"):
+                    data = next(batches)
+                if self.counters.episode >= cfg.train.episodes:
+                    break
+                before = self.counters.episode
+                row = self._process_batch(data)
+                elapsed = time.perf_counter() - start
+                row["fps"] = (self.counters.frames - start_frames) / max(elapsed, 1e-9)
+                last = self.counters.episode >= cfg.train.episodes
+                if last or self._crossed(cfg.eval.interval, before):
+                    with self._timed("evaluate"):
+                        ev = self.evaluate()
+                    row.update(
+                        eval_reward=ev["reward"],
+                        eval_coverage=ev["coverage"],
+                        eval_collision_rate=ev["collision_rate"],
+                    )
+                self._log(row)
+                bar.update(cfg.train.num_envs)
+                bar.set_postfix(
+                    fps=f"{row['fps']:.0f}",
+                    reward=f"{row['reward']:.1f}",
+                    cov=f"{row['coverage']:.2f}",
+                    col=f"{row['collision_rate']:.3f}",
+                )
+                if last or self._crossed(cfg.checkpoint.interval, before):
+                    self.save(f"episode_{self.counters.episode}")
+                if self._stop_signal is not None:
+                    log.warning("signal %s: checkpointing and stopping", self._stop_signal)
+                    self.save("interrupted")
+                    break
+                if last:
+                    break
+        finally:
+            bar.close()
+            self.collector.shutdown()
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        self.timings["total"] = time.perf_counter() - start
+        self.run.timings.write_text(json.dumps(self.timings, indent=2))
+        self._finish()
+        if self._stop_signal is not None:
+            # checkpointed: now let the signal do what it would have done (stop a sweep too)
+            signal.raise_signal(self._stop_signal)
+        return {
+            **row,
+            **asdict(self.counters),
+            "timings": dict(self.timings),
+            "run_dir": str(self.run.root),
+        }
+
+    def _finish(self) -> None:
+        """Training curves, and the final held-out evaluation of ``last.pt`` (``eval.json``)."""
+        if self.run.metrics.exists():
+            plot_training_curves(self.run.metrics, self.run.curves)
+        last = self.run.last_checkpoint
+        if self.cfg.eval.final_episodes and last.exists() and self._stop_signal is None:
+            evaluate_checkpoint(
+                last,
+                episodes=self.cfg.eval.final_episodes,
+                seed=self.cfg.eval.final_seed,
+                gif_episodes=3,
+                out_dir=self.run.root,
+            )

@@ -1,0 +1,232 @@
+"""Tests of the buffer factory and of the per-AGV priority reduction done by the buffer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
+
+import agv_torchrl.data as data
+from agv_torchrl import config
+from agv_torchrl.data import (
+    PerAgentReplayBuffer,
+    RankPrioritizedSampler,
+    buffers,
+    make_replay_buffer,
+    rank,
+    reduce_per_agent,
+    reductions,
+)
+
+CAP, BATCH, EPS = 64, 16, 1e-6
+SAMPLERS_AND_REDUCTIONS = (
+    [("uniform", r) for r in reductions.REDUCTIONS]
+    + [("rank", r) for r in reductions.REDUCTIONS]
+    + [("proportional", r) for r in reductions.TORCHRL_REDUCTIONS]
+)
+
+
+def expected_reduction(td_error: np.ndarray, reduction: str) -> np.ndarray:
+    """The reductions of ``[batch, n_agents]`` TD errors, computed row by row in numpy."""
+    rows = [np.asarray(row, dtype=np.float64) for row in td_error]
+    if reduction == "max":
+        return np.array([row.max() for row in rows])
+    if reduction == "min":
+        return np.array([row.min() for row in rows])
+    if reduction == "mean":
+        return np.array([row.sum() / len(row) for row in rows])
+    if reduction == "median":  # the lower middle value, as torch.median
+        return np.array([np.sort(row)[(len(row) - 1) // 2] for row in rows])
+    return np.array([row[0] for row in rows])  # agent0
+
+
+def batch_of(index: torch.Tensor, td_error: torch.Tensor) -> TensorDict:
+    batch = TensorDict({"index": index}, [len(index)])
+    batch["agents"] = TensorDict({"td_error": td_error}, list(td_error.shape))
+    return batch
+
+
+def filled(sampler: str, reduction: str) -> PerAgentReplayBuffer:
+    rb = make_replay_buffer(
+        sampler,
+        capacity=CAP,
+        batch_size=BATCH,
+        reduction=reduction,
+        eps=EPS,
+        generator=torch.Generator().manual_seed(0),
+    )
+    rb.extend(TensorDict({"obs": torch.arange(CAP, dtype=torch.float32)}, [CAP]))
+    return rb
+
+
+def sum_tree(sampler: PrioritizedSampler) -> np.ndarray:
+    return np.array([sampler._sum_tree[i] for i in range(CAP)])
+
+
+class TestReducePerAgent:
+    @pytest.mark.parametrize("reduction", reductions.REDUCTIONS)
+    @pytest.mark.parametrize("n_agents", [2, 3, 4])
+    def test_matches_the_row_by_row_definition(self, reduction, n_agents):
+        td_error = torch.rand(50, n_agents, generator=torch.Generator().manual_seed(n_agents))
+        got = reduce_per_agent(td_error, reduction)
+        assert got.shape == (50,) and got.dtype == torch.float32
+        expect = expected_reduction(td_error.numpy(), reduction)
+        if reduction == "mean":
+            np.testing.assert_allclose(got.numpy(), expect, rtol=1e-6)
+        else:  # a value of the row itself: exact
+            np.testing.assert_array_equal(got.numpy(), expect.astype(np.float32))
+
+    @pytest.mark.parametrize("reduction", reductions.REDUCTIONS)
+    def test_shapes(self, reduction):
+        torch.testing.assert_close(
+            reduce_per_agent(torch.tensor(2.5), reduction), torch.tensor([2.5])
+        )
+        column = torch.tensor([[1.0], [3.0]])
+        torch.testing.assert_close(reduce_per_agent(column, reduction), torch.tensor([1.0, 3.0]))
+        vector = torch.tensor([1.0, 3.0])
+        torch.testing.assert_close(reduce_per_agent(vector, reduction), vector)
+        # trailing dimensions are flattened: [batch, n_agents, 1] is [batch, n_agents]
+        td_error = torch.rand(5, 3, 1)
+        torch.testing.assert_close(
+            reduce_per_agent(td_error, reduction), reduce_per_agent(td_error[..., 0], reduction)
+        )
+
+    def test_integer_mean_and_unknown_reduction(self):
+        assert reduce_per_agent(torch.tensor([[1, 2]]), "mean").tolist() == [1.5]
+        with pytest.raises(ValueError, match=r"reduction='sum': expected one of"):
+            reduce_per_agent(torch.rand(2, 2), "sum")
+
+    def test_reductions_are_defined_once(self):
+        assert reductions.REDUCTIONS == ("max", "min", "mean", "median", "agent0")
+        for where in (data, buffers, rank, config):
+            assert where.REDUCTIONS is reductions.REDUCTIONS
+        assert buffers.SAMPLERS is config.SAMPLERS is data.SAMPLERS
+
+
+class TestUpdateTensordictPriority:
+    """``update_tensordict_priority(batch)`` serves every sampler of ``make_replay_buffer``."""
+
+    @pytest.mark.parametrize("sampler,reduction", SAMPLERS_AND_REDUCTIONS)
+    @pytest.mark.parametrize("n_agents", [1, 3])
+    def test_same_as_the_trainers_former_branch(self, sampler, reduction, n_agents):
+        # the trainer used to branch: rank -> rb.update_priority(index, per-agent values)
+        # (the sampler reduced them), proportional -> TorchRL's update_tensordict_priority,
+        # uniform -> nothing. Both buffers must hold the same priorities, bit for bit,
+        # and draw the same samples afterwards.
+        new = filled(sampler, reduction)
+        twin = filled(sampler, reduction)
+        former = TensorDictReplayBuffer(
+            storage=twin.storage,
+            sampler=twin.sampler,
+            priority_key=("agents", "td_error"),
+            batch_size=BATCH,
+            generator=twin._rng,
+        )
+        gen = torch.Generator().manual_seed(1)
+        for step in range(8):
+            np.random.seed(step)  # TorchRL's PrioritizedSampler draws from numpy's global RNG
+            batch_new = new.sample()
+            np.random.seed(step)
+            batch_old = former.sample()
+            assert torch.equal(batch_new["index"], batch_old["index"])
+            torch.testing.assert_close(
+                batch_new.get("priority_weight", None), batch_old.get("priority_weight", None)
+            )
+            td_error = torch.rand(BATCH, n_agents, generator=gen) * (1 + step)
+            batch_new = batch_of(batch_new["index"], td_error)
+            batch_old = batch_of(batch_old["index"], td_error)
+            new.update_tensordict_priority(batch_new)
+            if sampler == "rank":
+                former.update_priority(
+                    batch_old.get("index"), batch_old.get(("agents", "td_error"))
+                )
+            elif sampler == "proportional":
+                former.update_tensordict_priority(batch_old)
+            if sampler == "rank":
+                np.testing.assert_array_equal(new.sampler._slot, twin.sampler._slot)
+                assert new.sampler.default_priority == twin.sampler.default_priority
+            elif sampler == "proportional":
+                np.testing.assert_array_equal(sum_tree(new.sampler), sum_tree(twin.sampler))
+                assert new.sampler._max_priority[0] == twin.sampler._max_priority[0]
+
+    @pytest.mark.parametrize("reduction", reductions.REDUCTIONS)
+    def test_rank_priorities_from_scratch(self, reduction):
+        rb = filled("rank", reduction)
+        batch = rb.sample()
+        td_error = torch.rand(BATCH, 4, generator=torch.Generator().manual_seed(2)) + 0.1
+        rb.update_tensordict_priority(batch_of(batch["index"], td_error))
+        expect = expected_reduction(td_error.numpy(), reduction)
+        # an index sampled twice keeps its last value
+        last = {int(i): v for i, v in zip(batch["index"], expect, strict=True)}
+        got = rb.sampler.priorities().numpy()
+        for i, v in last.items():
+            if reduction == "mean":
+                assert got[i] == pytest.approx(v + EPS, rel=1e-6)
+            else:
+                assert got[i] == np.float32(np.float32(v) + EPS)
+        others = np.setdiff1d(np.arange(CAP), list(last))
+        np.testing.assert_array_equal(got[others], np.float32(1.0 + EPS))
+
+    @pytest.mark.parametrize("reduction", reductions.TORCHRL_REDUCTIONS)
+    def test_proportional_priorities_from_scratch(self, reduction):
+        rb = filled("proportional", reduction)
+        index = torch.arange(BATCH)
+        td_error = torch.rand(BATCH, 3, generator=torch.Generator().manual_seed(3)) + 0.1
+        rb.update_tensordict_priority(batch_of(index, td_error))
+        # TorchRL's sum tree holds (priority + eps) ** alpha
+        expect = (expected_reduction(td_error.numpy(), reduction) + EPS) ** 0.6
+        np.testing.assert_allclose(sum_tree(rb.sampler)[:BATCH], expect, rtol=1e-5)
+
+    def test_uniform_is_a_no_op(self):
+        rb, twin = filled("uniform", "max"), filled("uniform", "max")
+        assert isinstance(rb.sampler, RandomSampler)
+        batch = rb.sample()
+        rb.update_tensordict_priority(batch_of(batch["index"], torch.rand(BATCH, 2)))
+        twin.sample()
+        assert torch.equal(rb.sample()["index"], twin.sample()["index"])
+
+    def test_add_reduces_a_single_transitions_priority(self):
+        rb = make_replay_buffer("rank", capacity=4, batch_size=2, reduction="agent0", eps=0.0)
+        for value in ([3.0, 0.0], [1.0, 8.0]):
+            transition = TensorDict({"obs": torch.zeros(1)}, [])
+            transition["agents"] = TensorDict({"td_error": torch.tensor(value)}, [2])
+            rb.add(transition)
+        assert rb.sampler.priorities()[:2].tolist() == [3.0, 1.0]
+
+    def test_plain_torchrl_buffer_does_not_know_agent0(self):
+        # outside make_replay_buffer, TorchRL's own reduction meets "agent0" and refuses it
+        rb = TensorDictReplayBuffer(
+            storage=filled("rank", "agent0").storage,
+            sampler=RankPrioritizedSampler(CAP, reduction="agent0"),
+            priority_key=("agents", "td_error"),
+        )
+        with pytest.raises(NotImplementedError, match="agent0"):
+            rb.update_tensordict_priority(batch_of(torch.arange(2), torch.rand(2, 2)))
+
+
+class TestMakeReplayBuffer:
+    @pytest.mark.parametrize("sampler", ["uniform", "rank", "proportional"])
+    def test_a_per_agent_buffer_for_every_sampler(self, sampler):
+        rb = make_replay_buffer(sampler, capacity=8, batch_size=4, reduction="median")
+        assert isinstance(rb, PerAgentReplayBuffer) and isinstance(rb, TensorDictReplayBuffer)
+        assert rb.reduction == "median"
+
+    def test_bad_arguments(self):
+        with pytest.raises(ValueError, match=r"sampler='fifo'"):
+            make_replay_buffer("fifo")
+        with pytest.raises(ValueError, match=r"reduction='sum': expected one of"):
+            make_replay_buffer("rank", reduction="sum")
+        with pytest.raises(ValueError, match=r"agent0.*only supported by the rank sampler"):
+            make_replay_buffer("proportional", reduction="agent0")
+        with pytest.raises(ValueError, match=r"reduction='sum'"):
+            PerAgentReplayBuffer(reduction="sum")
+
+    def test_beta_of_every_prioritized_sampler_is_settable(self):
+        # what the trainer's beta annealing does
+        for sampler in ("rank", "proportional"):
+            rb = make_replay_buffer(sampler, capacity=8, batch_size=4)
+            assert isinstance(rb.sampler, PrioritizedSampler)
+            rb.sampler.beta = 0.7
+            assert rb.sampler.beta == pytest.approx(0.7)

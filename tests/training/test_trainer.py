@@ -1,0 +1,95 @@
+import csv
+import math
+
+import pytest
+import torch
+
+from agv_torchrl.training import (
+    NonFiniteLossError,
+    Trainer,
+)
+
+ALGOS = {
+    "ddpg": {"centralised": False},
+    "ddpg_per": {"centralised": False},
+    "maddpg": {"centralised": True},
+    "maddpg_per": {"centralised": True},
+}
+BUFFERS = {"ddpg": "uniform", "ddpg_per": "rank", "maddpg": "uniform", "maddpg_per": "rank"}
+
+
+def _params(trainer):
+    return {k: v.detach().clone() for k, v in trainer.loss.state_dict().items()}
+
+
+class TestTrainer:
+    @pytest.mark.parametrize("algo", list(ALGOS))
+    @pytest.mark.parametrize("n_agents", [1, 2])
+    def test_every_algorithm_trains(self, tiny_config, tmp_path, algo, n_agents):
+        reduction = "agent0" if algo == "ddpg_per" else "max"
+        cfg = tiny_config(
+            algo={"name": algo, **ALGOS[algo]},
+            env={"n_agents": n_agents},
+            buffer={"sampler": BUFFERS[algo], "reduction": reduction},
+        )
+        trainer = Trainer(cfg, tmp_path)
+        before = _params(trainer)
+        summary = trainer.train()
+        assert summary["episode"] == 8 and summary["updates"] > 0
+        after = _params(trainer)
+        actor_keys = [k for k in before if k.startswith("actor_network_params")]
+        assert any(not torch.equal(before[k], after[k]) for k in actor_keys)
+        rows = list(csv.DictReader((tmp_path / "metrics.csv").open()))
+        assert [int(r["episode"]) for r in rows] == [4, 8]
+        for col in (
+            "frames",
+            "reward",
+            "coverage",
+            "collision_rate",
+            "loss_actor",
+            "loss_value",
+            "fps",
+            "eval_coverage",
+        ):
+            assert col in rows[0]
+        assert rows[-1]["eval_coverage"] != ""
+        assert (tmp_path / "curves.png").stat().st_size > 0
+        assert (tmp_path / "checkpoints" / "last.pt").is_file()
+        assert (tmp_path / "checkpoints" / "episode_4.pt").is_file()
+
+    def test_proportional_buffer_and_continuous_actions(self, tiny_config, tmp_path):
+        cfg = tiny_config(buffer={"sampler": "proportional"}, env={"continuous_actions": True})
+        assert Trainer(cfg, tmp_path).train()["updates"] > 0
+
+    def test_non_finite_loss_stops_and_keeps_the_checkpoint(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(train={"episodes": 16}), tmp_path)
+        original = trainer.loss.forward
+
+        def poisoned(td):
+            out = original(td)
+            if trainer.counters.episode > 8:
+                out["loss_value"] = out["loss_value"] * math.nan
+            return out
+
+        trainer.loss.forward = poisoned
+        with pytest.raises(NonFiniteLossError, match="loss_value is nan at update"):
+            trainer.train()
+        state = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
+        assert state["counters"]["episode"] == 8
+
+
+class TestLoggers:
+    @pytest.mark.parametrize("backend", ["csv", "tensorboard", "wandb"])
+    def test_torchrl_logger_receives_the_scalars(self, tiny_config, tmp_path, backend, monkeypatch):
+        monkeypatch.setenv("WANDB_MODE", "offline")  # no network
+        monkeypatch.setenv("WANDB_SILENT", "true")
+        cfg = tiny_config(logger={"backend": backend}, eval={"final_episodes": 0})
+        Trainer(cfg, tmp_path).train()
+        written = [p for p in tmp_path.rglob("*") if p.is_file()]
+        if backend == "csv":
+            scalars = {p.stem for p in written if p.suffix == ".csv" and "logs" in p.parts}
+            assert {"reward", "coverage", "collision_rate", "fps"} <= scalars
+        elif backend == "tensorboard":
+            assert any("tfevents" in p.name for p in written)
+        else:
+            assert any(p.suffix == ".wandb" for p in written)
