@@ -12,12 +12,26 @@ from agv_torchrl.training.builders import (
     make_learner,
     make_optimizers,
 )
-from agv_torchrl.training.checkpoint import TrainedPolicy, load_checkpoint
+from agv_torchrl.training.checkpoint import (
+    CheckpointError,
+    TrainedPolicy,
+    load_checkpoint,
+    read_checkpoint,
+)
 from agv_torchrl.training.evaluation import evaluate_checkpoint, evaluate_policy
-from agv_torchrl.training.run_dir import METRIC_COLUMNS, RunDir, read_metrics, run_dir_of
+from agv_torchrl.training.run_dir import (
+    METRIC_COLUMNS,
+    RunDir,
+    RunDirectoryError,
+    read_metrics,
+    run_dir_of,
+)
 from agv_torchrl.training.trainer import Counters, NonFiniteLossError, Trainer
 
 __all__ = [
+    "CheckpointError",
+    "RunDirectoryError",
+    "read_checkpoint",
     "Counters",
     "Learner",
     "METRIC_COLUMNS",

@@ -8,9 +8,12 @@ the files.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
+import pickle
 import shutil
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,6 +35,29 @@ log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 #: the counters of the run when ``last_buffer/`` was written (inside that folder)
 BUFFER_COUNTERS = "agv_counters.json"
+#: what every checkpoint holds (``Trainer.state_dict``)
+REQUIRED_KEYS = (
+    "format_version",
+    "config",
+    "loss",
+    "optim_actor",
+    "optim_critic",
+    "counters",
+    "torch_rng",
+    "env_rng",
+    "buffer_rng",
+)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint or its replay buffer cannot be used: the message names the file and why.
+
+    Examples:
+        >>> issubclass(CheckpointError, ValueError)
+        True
+    """
+
+
 #: config keys a resumed run may change: budget, logging, checkpoints, evaluation,
 #: device (none of them changes what the learner sees)
 RESUMABLE_CHANGES = (
@@ -73,10 +99,13 @@ def write_checkpoint(
     if keep_buffer:
         try:
             buffer.dumps(tmp)
+            manifest = buffer_manifest(tmp)
             (tmp / BUFFER_COUNTERS).write_text(json.dumps(state["counters"]))
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        # the checkpoint records the size and checksum of every buffer file it pairs with
+        state = {**state, "buffer_manifest": manifest}
     path = run.checkpoint(name)
     _atomic_save(state, path)
     if keep_buffer:
@@ -85,6 +114,60 @@ def write_checkpoint(
         tmp.rename(final)
     _atomic_save(state, run.last_checkpoint)
     return path
+
+
+def buffer_manifest(directory: Path) -> dict[str, list]:
+    """``{relative path: [size in bytes, sha256]}`` of every file below ``directory``.
+
+    Examples:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> _ = (d / "a.bin").write_bytes(b"abc")
+        >>> buffer_manifest(d)["a.bin"][0]
+        3
+    """
+    manifest = {}
+    for file in sorted(p for p in directory.rglob("*") if p.is_file()):
+        digest = hashlib.sha256()
+        with file.open("rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                digest.update(chunk)
+        manifest[file.relative_to(directory).as_posix()] = [file.stat().st_size, digest.hexdigest()]
+    return manifest
+
+
+def verify_buffer(state: dict, directory: Path) -> None:
+    """Checks ``last_buffer/`` against the sizes and checksums its checkpoint recorded.
+
+    A file that is missing, truncated or changed is refused with its name and
+    the ways on. Checkpoints written before checksums existed are loaded with a
+    warning.
+    """
+    manifest = state.get("buffer_manifest")
+    if manifest is None:
+        log.warning(
+            "%s records no checksums of %s (written by an older agv_torchrl): not verified",
+            state["path"],
+            directory,
+        )
+        return
+    found = buffer_manifest(directory)
+    for rel, (size, digest) in manifest.items():
+        file = directory / rel
+        if rel not in found:
+            problem = "is missing"
+        elif found[rel][0] != size:
+            problem = f"has {found[rel][0]} bytes, {size} were written"
+        elif found[rel][1] != digest:
+            problem = "does not match the checksum written with the checkpoint"
+        else:
+            continue
+        raise CheckpointError(
+            f"replay buffer file {str(file)!r} {problem}: the buffer beside "
+            f"{str(state['path'])!r} is corrupt, so the run cannot resume exactly. Delete "
+            f"{str(directory)!r} to resume with an empty buffer (training goes on, not as the "
+            "uninterrupted run would), or start a new run"
+        )
 
 
 def _atomic_save(obj: Any, path: Path) -> None:
@@ -100,10 +183,12 @@ def read_checkpoint(path: str | Path) -> dict:
 
     Examples:
         >>> import tempfile
+        >>> from agv_torchrl.training import Trainer
         >>> run = RunDir(tempfile.mkdtemp())
-        >>> _ = write_checkpoint({"format_version": FORMAT_VERSION, "counters": {}}, run, "a")
-        >>> read_checkpoint(run.root)["path"].name
-        'last.pt'
+        >>> _ = Trainer(Config(), run.root).save("untrained")
+        >>> state = read_checkpoint(run.root)
+        >>> state["path"].name, state["counters"]["episode"]
+        ('last.pt', 0)
         >>> read_checkpoint(run.root / "nope.pt")
         Traceback (most recent call last):
         ...
@@ -121,15 +206,41 @@ def read_checkpoint(path: str | Path) -> dict:
             f"checkpoint {str(path)!r} does not exist: expected a .pt file written by agv-train "
             "(<run>/checkpoints/last.pt or episode_N.pt) or a run directory"
         )
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        # tensors and plain containers only: a .pt file from elsewhere cannot run code
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "GLOBAL" in str(err):  # a class or function to import: not a tensor or a container
+            raise CheckpointError(
+                f"{str(path)!r} holds Python objects other than tensors and plain containers, "
+                "which agv_torchrl checkpoints never do: it was not written by agv-train (or "
+                "was altered), and loading it could run code it contains, so it is refused"
+            ) from None
+        raise _unreadable(path, err) from None
+    except (EOFError, RuntimeError, zipfile.BadZipFile, OSError, ValueError) as err:
+        raise _unreadable(path, err) from None
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
         found = state.get("format_version") if isinstance(state, dict) else None
-        raise ValueError(
+        raise CheckpointError(
             f"{str(path)!r} is not an agv_torchrl checkpoint of format {FORMAT_VERSION} "
             f"(found a {type(state).__name__} with format_version={found!r})"
         )
+    missing = [k for k in REQUIRED_KEYS if k not in state]
+    if missing:
+        raise CheckpointError(
+            f"{str(path)!r} lacks {', '.join(missing)}: expected a checkpoint written by "
+            f"agv-train, with {', '.join(REQUIRED_KEYS)}"
+        )
     state["path"] = path
     return state
+
+
+def _unreadable(path: Path, err: BaseException) -> CheckpointError:
+    return CheckpointError(
+        f"{str(path)!r} cannot be read as a checkpoint ({type(err).__name__}: {err}): expected "
+        "a .pt file written by agv-train; it may be truncated (a crash or a full disk while "
+        "copying it) or another kind of file"
+    )
 
 
 def buffer_beside(state: dict) -> Path | None:
@@ -144,15 +255,24 @@ def buffer_beside(state: dict) -> Path | None:
         return None
     counters_file = buffer_dir / BUFFER_COUNTERS
     if counters_file.is_file():
-        saved = json.loads(counters_file.read_text())
-        if saved["episode"] != state["counters"]["episode"]:
-            raise ValueError(
+        try:
+            saved = json.loads(counters_file.read_text())
+            saved_episode = saved["episode"]
+        except (ValueError, KeyError, TypeError) as err:
+            raise CheckpointError(
+                f"{str(counters_file)!r} cannot be read ({type(err).__name__}: {err}): the "
+                f"buffer beside {str(state['path'])!r} is corrupt. Delete {str(buffer_dir)!r} "
+                "to resume with an empty buffer, or start a new run"
+            ) from None
+        if saved_episode != state["counters"]["episode"]:
+            raise CheckpointError(
                 f"{str(state['path'])!r} is from episode {state['counters']['episode']}, but "
-                f"the replay buffer beside it ({buffer_dir}) is from episode {saved['episode']}: "
+                f"the replay buffer beside it ({buffer_dir}) is from episode {saved_episode}: "
                 f"only the latest buffer is kept, so resume from "
                 f"{state['path'].parent / 'last.pt'} (or load this one's policy with "
                 "load_checkpoint)"
             )
+    verify_buffer(state, buffer_dir)
     return buffer_dir
 
 
@@ -180,7 +300,7 @@ def check_same_run(state: dict, config: dict) -> None:
         ValueError: cannot resume 'run/checkpoints/last.pt': it was trained with seed=0 (now 3). ...
     """
     # through the schema, so keys added since the checkpoint was written get their defaults
-    before, now = _flatten(config_from_dict(state["config"]).to_dict()), _flatten(config)
+    before, now = _flatten(config_of(state).to_dict()), _flatten(config)
     differ = sorted(
         key
         for key in before.keys() | now.keys()
@@ -195,6 +315,17 @@ def check_same_run(state: dict, config: dict) -> None:
             f"original command line and add resume=...{hint} (only {', '.join(RESUMABLE_CHANGES)}"
             " may change)"
         )
+
+
+def config_of(state: dict) -> Config:
+    """The run's :class:`~agv_torchrl.config.Config` from a checkpoint's ``"config"``."""
+    try:
+        return config_from_dict(state["config"])
+    except (TypeError, ValueError, AttributeError) as err:
+        raise CheckpointError(
+            f"the config stored in {str(state['path'])!r} is not one this version of "
+            f"agv_torchrl can rebuild ({type(err).__name__}: {err})"
+        ) from None
 
 
 @dataclass
@@ -256,7 +387,7 @@ def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPo
         torch.Size([3, 2, 10])
     """
     state = read_checkpoint(path)
-    cfg = config_from_dict(state["config"])
+    cfg = config_of(state)
     if device is not None:
         cfg.device = device
     elif cfg.device.startswith("cuda") and not torch.cuda.is_available():

@@ -20,9 +20,30 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: runs are not locked
+    fcntl = None
+
 log = logging.getLogger(__name__)
+
+#: files whose presence means a directory already holds a run
+RUN_FILES = ("metrics.csv", "eval.json", "checkpoints")
+
+
+class RunDirectoryError(RuntimeError):
+    """A run directory cannot be used: it holds another run, or another process is using it.
+
+    Examples:
+        >>> issubclass(RunDirectoryError, RuntimeError)
+        True
+    """
+
 
 #: The columns of ``metrics.csv``, in order (empty where a row has no value).
 METRIC_COLUMNS = (
@@ -103,6 +124,84 @@ class RunDir:
     @property
     def logs(self) -> Path:
         return self.root / "logs"
+
+    @property
+    def lock_file(self) -> Path:
+        return self.root / ".agv_lock"
+
+    def holds_run(self) -> bool:
+        """Whether a run has already written here (metrics, a final evaluation, checkpoints)."""
+        return any((self.root / name).exists() for name in RUN_FILES)
+
+    def check_fresh(self, resume: str | Path | None = None) -> None:
+        """Refuses to start a run here if another run has written here already.
+
+        A resumed run may go on in the directory of its checkpoint
+        (``resume``); every other run needs a directory of its own.
+
+        Examples:
+            >>> import tempfile
+            >>> run = RunDir(tempfile.mkdtemp())
+            >>> run.check_fresh()
+            >>> run.append_metrics({"episode": 4})
+            >>> run.check_fresh()
+            Traceback (most recent call last):
+            ...
+            agv_torchrl.training.run_dir.RunDirectoryError: ... already holds a run ...
+            >>> run.check_fresh(resume=run.last_checkpoint)  # that run, resumed
+        """
+        if not self.holds_run():
+            return
+        if resume is not None and Path(run_dir_of(resume)).resolve() == self.root.resolve():
+            return
+        found = ", ".join(name for name in RUN_FILES if (self.root / name).exists())
+        raise RunDirectoryError(
+            f"{str(self.root)!r} already holds a run ({found}); starting another one there "
+            "would overwrite it. Continue that run with resume="
+            f"{self.last_checkpoint} (and its original overrides), or give the new run a "
+            "directory of its own (hydra.run.dir=..., or another run_dir)"
+        )
+
+    @contextmanager
+    def lock(self) -> Iterator[None]:
+        """Holds the directory for one process: a second one is refused while this one runs.
+
+        An advisory ``flock`` on ``.agv_lock``: the system releases it when the
+        process ends, however it ends (a ``kill -9`` leaves no stale lock).
+
+        Examples:
+            >>> import tempfile
+            >>> run = RunDir(tempfile.mkdtemp())
+            >>> with run.lock():
+            ...     with run.lock():
+            ...         pass
+            Traceback (most recent call last):
+            ...
+            agv_torchrl.training.run_dir.RunDirectoryError: ...is in use by process ...
+        """
+        if fcntl is None:
+            yield
+            return
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.lock_file, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                raise RunDirectoryError(
+                    f"run directory {str(self.root)!r} is in use by process {holder} (another "
+                    "agv-train in the same directory): wait for it to end, or give this run "
+                    "its own directory (hydra.run.dir=...)"
+                ) from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, str(os.getpid()).encode(), 0)
+            try:
+                yield
+            finally:
+                fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
 
     def checkpoint(self, name: str) -> Path:
         """``checkpoints/<name>.pt``."""

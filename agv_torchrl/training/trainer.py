@@ -34,6 +34,7 @@ from agv_torchrl.objectives import add_agent_done
 from agv_torchrl.training.builders import make_buffer, make_env, make_learner, make_optimizers
 from agv_torchrl.training.checkpoint import (
     FORMAT_VERSION,
+    CheckpointError,
     buffer_beside,
     check_same_run,
     read_checkpoint,
@@ -133,12 +134,15 @@ class Trainer:
     ) -> None:
         self.cfg = cfg
         self.run = RunDir(run_dir)
-        self.run.root.mkdir(parents=True, exist_ok=True)
+        self.run.check_fresh(cfg.resume)
+        with self.run.lock():  # refuse early if another process is running here
+            pass
         self.counters = Counters()
         #: wall seconds spent collecting, sampling, learning (priority updates included)
         #: and evaluating; written to ``timings.json`` at the end
         self.timings: dict[str, float] = {}
         self._stop_signal: int | None = None
+        self._resumed_from: Path | None = None
         torch.manual_seed(cfg.seed)
         self._setup_envs(make_env if env_factory is None else env_factory)
         self._setup_learner()
@@ -244,13 +248,20 @@ class Trainer:
     def _resume(self, path: str | Path) -> None:
         state = read_checkpoint(path)
         check_same_run(state, self.cfg.to_dict())
-        buffer_dir = buffer_beside(state)
+        buffer_dir = buffer_beside(state)  # paired with the checkpoint, checksums verified
         if buffer_dir is not None:
-            self.buffer.loads(buffer_dir)
+            try:
+                self.buffer.loads(buffer_dir)
+            except Exception as err:
+                raise CheckpointError(
+                    f"the replay buffer {str(buffer_dir)!r} beside {str(state['path'])!r} cannot "
+                    f"be loaded ({type(err).__name__}: {err}). Delete it to resume with an empty "
+                    "buffer, or start a new run"
+                ) from err
         else:
             log.warning("no replay buffer next to %s: resuming with an empty buffer", state["path"])
         self.load_state_dict(state)
-        self.run.truncate_metrics(after_episode=self.counters.episode)
+        self._resumed_from = state["path"]
 
     def save(self, name: str) -> Path:
         """Writes ``checkpoints/<name>.pt`` and ``checkpoints/last.pt`` (with the buffer)."""
@@ -351,7 +362,18 @@ class Trainer:
                     self.logger.log_scalar(key, float(value), step=row["episode"])
 
     def train(self) -> dict:
-        """Runs until ``train.episodes``; returns the last row of metrics plus the run paths."""
+        """Runs until ``train.episodes``; returns the last row of metrics plus the run paths.
+
+        The run directory is locked while it runs: a second process that tries
+        to train in it is refused.
+        """
+        with self.run.lock():
+            if self._resumed_from is not None:  # rows logged after the checkpoint are redone
+                self.run.truncate_metrics(after_episode=self.counters.episode)
+                self._resumed_from = None
+            return self._train()
+
+    def _train(self) -> dict:
         from tqdm.auto import tqdm
 
         cfg = self.cfg

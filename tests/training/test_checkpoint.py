@@ -1,5 +1,10 @@
 import csv
 import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -7,8 +12,12 @@ import torch
 
 from agv_torchrl.training import (
     METRIC_COLUMNS,
+    CheckpointError,
+    RunDir,
+    RunDirectoryError,
     Trainer,
     load_checkpoint,
+    read_checkpoint,
 )
 
 
@@ -113,3 +122,152 @@ class TestCheckpoint:
             Trainer(cfg, tmp_path)
         with pytest.raises(FileNotFoundError, match="does not exist"):
             load_checkpoint(tmp_path / "missing")
+
+
+def _finished_run(tiny_config, path, **sections):
+    cfg = tiny_config(**sections)
+    Trainer(cfg, path).train()
+    return cfg
+
+
+class TestRunDirectory:
+    def test_a_directory_that_holds_a_run_is_refused(self, tiny_config, tmp_path):
+        cfg = _finished_run(tiny_config, tmp_path, eval={"final_episodes": 0})
+        before = (tmp_path / "metrics.csv").read_text()
+        with pytest.raises(RunDirectoryError, match="already holds a run") as err:
+            Trainer(cfg, tmp_path)
+        assert "resume=" in str(err.value) and "hydra.run.dir" in str(err.value)
+        assert (tmp_path / "metrics.csv").read_text() == before
+
+    def test_resume_may_go_on_in_its_own_directory_only(self, tiny_config, tmp_path):
+        _finished_run(tiny_config, tmp_path / "a", eval={"final_episodes": 0})
+        _finished_run(tiny_config, tmp_path / "b", eval={"final_episodes": 0})
+        cfg = tiny_config(train={"episodes": 12}, eval={"final_episodes": 0})
+        cfg.resume = str(tmp_path / "a" / "checkpoints" / "last.pt")
+        with pytest.raises(RunDirectoryError, match="already holds a run"):
+            Trainer(cfg, tmp_path / "b")  # b's own files would be overwritten
+        assert Trainer(cfg, tmp_path / "a").counters.episode == 8
+
+    def test_a_second_process_in_the_same_directory_is_refused(self, tiny_config, tmp_path):
+        holder = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                "import sys, time; from agv_torchrl.training import RunDir\n"
+                f"with RunDir({str(tmp_path)!r}).lock():\n"
+                "    print('locked', flush=True); time.sleep(120)",
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            assert holder.stdout.readline().strip() == "locked"
+            with pytest.raises(RunDirectoryError, match=f"in use by process {holder.pid}"):
+                Trainer(tiny_config(), tmp_path)
+        finally:
+            holder.kill()  # kill -9: the lock goes with the process
+            holder.wait()
+        assert Trainer(tiny_config(), tmp_path).counters.episode == 0
+
+    def test_the_lock_is_held_while_training(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(), tmp_path)
+        seen = []
+        original = trainer._process_batch
+
+        def probe(data):
+            try:
+                with RunDir(tmp_path).lock():
+                    seen.append("free")
+            except RunDirectoryError:
+                seen.append("held")
+            return original(data)
+
+        trainer._process_batch = probe
+        trainer.train()
+        assert seen == ["held", "held"]
+
+
+def _corrupt(path: Path, how: str) -> None:
+    data = path.read_bytes()
+    if how == "truncate":
+        path.write_bytes(data[: len(data) // 2])
+    else:  # same size, one byte changed
+        path.write_bytes(data[:-1] + bytes([data[-1] ^ 0xFF]))
+
+
+class TestVerifiedBuffer:
+    @pytest.mark.parametrize("how", ["truncate", "flip"])
+    def test_every_corrupted_buffer_file_is_refused_by_name(self, tiny_config, tmp_path, how):
+        _finished_run(tiny_config, tmp_path / "run", eval={"final_episodes": 0})
+        buffer = tmp_path / "run" / "checkpoints" / "last_buffer"
+        files = [p for p in sorted(buffer.rglob("*")) if p.is_file() and p.stat().st_size]
+        files = [p for p in files if p.name != "agv_counters.json"]
+        assert len(files) >= 3  # storage tensors, sampler state, metadata
+        for file in files:
+            saved = file.read_bytes()
+            _corrupt(file, how)
+            cfg = tiny_config(train={"episodes": 16}, eval={"final_episodes": 0})
+            cfg.resume = str(tmp_path / "run" / "checkpoints" / "last.pt")
+            with pytest.raises(CheckpointError, match=re.escape(str(file))) as err:
+                Trainer(cfg, tmp_path / "run")
+            assert "Delete" in str(err.value)
+            file.write_bytes(saved)
+        assert Trainer(cfg, tmp_path / "run").counters.episode == 8  # intact again
+
+    def test_a_corrupted_counters_file_is_refused(self, tiny_config, tmp_path):
+        _finished_run(tiny_config, tmp_path, eval={"final_episodes": 0})
+        counters = tmp_path / "checkpoints" / "last_buffer" / "agv_counters.json"
+        counters.write_text('{"episo')
+        cfg = tiny_config(train={"episodes": 16})
+        cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
+        with pytest.raises(CheckpointError, match="agv_counters.json"):
+            Trainer(cfg, tmp_path)
+
+
+class _RunsCode:
+    def __reduce__(self):
+        return (os.system, (f"touch {MARKER}",))
+
+
+MARKER = Path(tempfile.gettempdir()) / "agv_torchrl_unsafe_load_ran"
+
+
+class TestSafeLoading:
+    def test_a_checkpoint_that_would_run_code_is_refused(self, tmp_path):
+        MARKER.unlink(missing_ok=True)
+        path = tmp_path / "evil.pt"
+        torch.save({"format_version": 1, "config": _RunsCode()}, path)
+        for load in (read_checkpoint, load_checkpoint):
+            with pytest.raises(CheckpointError, match="could run code"):
+                load(path)
+        assert not MARKER.exists()
+
+    @pytest.mark.parametrize(
+        "content,match",
+        [
+            (b"", "cannot be read as a checkpoint"),
+            (b"\x80\x04not a pickle at all", "cannot be read as a checkpoint"),
+            ("half", "cannot be read as a checkpoint"),
+            ("no_config", "lacks config"),
+            ("not_a_dict", "found a list"),
+        ],
+    )
+    def test_bad_checkpoint_files_name_the_file(self, tiny_config, tmp_path, content, match):
+        path = tmp_path / "bad.pt"
+        if content == "half":
+            _finished_run(tiny_config, tmp_path / "run", eval={"final_episodes": 0})
+            full = (tmp_path / "run" / "checkpoints" / "last.pt").read_bytes()
+            path.write_bytes(full[: len(full) // 2])
+        elif content == "no_config":
+            torch.save({"format_version": 1, "loss": {}}, path)
+        elif content == "not_a_dict":
+            torch.save([1, 2], path)
+        else:
+            path.write_bytes(content)
+        with pytest.raises(CheckpointError, match=match) as err:
+            load_checkpoint(path)
+        assert str(path) in str(err.value)
+        cfg = tiny_config()
+        cfg.resume = str(path)
+        with pytest.raises(CheckpointError, match=match):
+            Trainer(cfg, tmp_path / "elsewhere")
