@@ -142,6 +142,9 @@ class Trainer:
         #: and evaluating; written to ``timings.json`` at the end
         self.timings: dict[str, float] = {}
         self._stop_signal: int | None = None
+        self._hurry = False  # a second signal: nothing after the checkpoint
+        #: the batch whose updates are under way: its metrics row and losses so far
+        self._open_batch: dict | None = None
         self._resumed_from: Path | None = None
         torch.manual_seed(cfg.seed)
         self._setup_envs(make_env if env_factory is None else env_factory)
@@ -228,6 +231,7 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "env_rng": self.env.rng.get_state(),
             "buffer_rng": self.buffer_rng.get_state(),
+            "open_batch": self._open_batch,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -240,6 +244,7 @@ class Trainer:
         self.optim_actor.load_state_dict(state["optim_actor"])
         self.optim_critic.load_state_dict(state["optim_critic"])
         self.counters = Counters.from_dict(state["counters"])
+        self._open_batch = state.get("open_batch")  # older checkpoints: None
         self.collector.update_policy_weights_()  # its copy of the exploration policy
         self.buffer_rng.set_state(state["buffer_rng"])
         self.env.rng.set_state(state["env_rng"])
@@ -317,7 +322,8 @@ class Trainer:
         if isinstance(self.buffer.sampler, PrioritizedSampler):
             self.buffer.sampler.beta = self.cfg.buffer.beta_at(self.counters.episode)
 
-    def _process_batch(self, data: TensorDictBase) -> dict:
+    def _ingest(self, data: TensorDictBase) -> None:
+        """Stores a collected batch and opens its row; counts the updates it owes."""
         self.buffer.extend(data.exclude(*UNREPLAYED_KEYS))
         self.counters.frames += data.numel()
         self.counters.episode += self.cfg.train.num_envs
@@ -329,13 +335,28 @@ class Trainer:
                 if k in ("reward", "coverage", "collision_rate")
             }
         )
-        losses = []
         if self.counters.frames >= self.cfg.train.start_after:
             self.counters.pending += data.numel()
             self._anneal_beta()
-            while self.counters.pending >= self.cfg.train.update_every:
-                self.counters.pending -= self.cfg.train.update_every
-                losses.append(self._update())
+        self._open_batch = {"row": row, "losses": []}
+
+    def _run_updates(self) -> bool:
+        """The updates the open batch owes; ``False`` if a signal stopped them part-way.
+
+        A stopped batch stays open: its row and the losses so far are part of
+        the checkpoint, and a resumed run does the remaining updates first.
+        """
+        losses = self._open_batch["losses"]
+        while self.counters.pending >= self.cfg.train.update_every:
+            if self._stop_signal is not None:
+                return False
+            self.counters.pending -= self.cfg.train.update_every
+            losses.append(self._update())
+        return True
+
+    def _close_batch(self) -> dict:
+        row, losses = self._open_batch["row"], self._open_batch["losses"]
+        self._open_batch = None
         if losses:
             # the collector runs its own copy of the policy: hand it the new weights
             self.collector.update_policy_weights_()
@@ -379,7 +400,9 @@ class Trainer:
         cfg = self.cfg
         previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
-        def on_signal(signum, frame):  # finish the batch, checkpoint, stop
+        def on_signal(signum, frame):  # stop at the next update, checkpoint, end
+            if self._stop_signal is not None:  # a second one: end right after the checkpoint
+                self._hurry = True
             self._stop_signal = signum
 
         for s in previous:
@@ -400,12 +423,24 @@ class Trainer:
         batches = iter(self.collector)
         try:
             while True:
-                with self._timed("collect"):
-                    data = next(batches)
-                if self.counters.episode >= cfg.train.episodes:
+                if self._open_batch is None:  # else: a resumed run finishes its batch first
+                    with self._timed("collect"):
+                        data = next(batches)
+                    if self.counters.episode >= cfg.train.episodes:
+                        break
+                    self._ingest(data)
+                elif self.counters.frames >= cfg.train.start_after:
+                    self._anneal_beta()  # resumed in the middle of a batch's updates
+                before = self._open_batch["row"]["episode"] - cfg.train.num_envs
+                if not self._run_updates():
+                    log.warning(
+                        "signal %s: stopped after update %d, checkpointing",
+                        self._stop_signal,
+                        self.counters.updates,
+                    )
+                    self.save("interrupted")
                     break
-                before = self.counters.episode
-                row = self._process_batch(data)
+                row = self._close_batch()
                 elapsed = time.perf_counter() - start
                 row["fps"] = (self.counters.frames - start_frames) / max(elapsed, 1e-9)
                 last = self.counters.episode >= cfg.train.episodes
@@ -439,8 +474,9 @@ class Trainer:
             for s, handler in previous.items():
                 signal.signal(s, handler)
         self.timings["total"] = time.perf_counter() - start
-        self.run.timings.write_text(json.dumps(self.timings, indent=2))
-        self._finish()
+        if not self._hurry:
+            self.run.timings.write_text(json.dumps(self.timings, indent=2))
+            self._finish()
         if self._stop_signal is not None:
             # checkpointed: now let the signal do what it would have done (stop a sweep too)
             signal.raise_signal(self._stop_signal)

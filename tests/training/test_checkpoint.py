@@ -172,7 +172,7 @@ class TestRunDirectory:
     def test_the_lock_is_held_while_training(self, tiny_config, tmp_path):
         trainer = Trainer(tiny_config(), tmp_path)
         seen = []
-        original = trainer._process_batch
+        original = trainer._ingest
 
         def probe(data):
             try:
@@ -182,7 +182,7 @@ class TestRunDirectory:
                 seen.append("held")
             return original(data)
 
-        trainer._process_batch = probe
+        trainer._ingest = probe
         trainer.train()
         assert seen == ["held", "held"]
 

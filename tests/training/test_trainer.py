@@ -1,5 +1,7 @@
 import csv
 import math
+import os
+import signal
 
 import pytest
 import torch
@@ -93,3 +95,41 @@ class TestLoggers:
             assert any("tfevents" in p.name for p in written)
         else:
             assert any(p.suffix == ".wandb" for p in written)
+
+
+class TestPromptStop:
+    def test_a_signal_stops_between_updates_and_the_resume_is_exact(self, tiny_config, tmp_path):
+        budget = {"train": {"episodes": 16, "update_every": 4}, "eval": {"final_episodes": 0}}
+        full = Trainer(tiny_config(**budget), tmp_path / "full")
+        full.train()
+        per_batch = 4 * 25 // 4  # transitions per batch / update_every
+
+        stopped = Trainer(tiny_config(**budget), tmp_path / "stopped")
+        update = stopped._update
+
+        def signalled_update():
+            out = update()
+            if stopped.counters.updates == per_batch + 3:  # inside the second batch's updates
+                os.kill(os.getpid(), signal.SIGINT)
+            return out
+
+        stopped._update = signalled_update
+        with pytest.raises(KeyboardInterrupt):  # the signal's own effect, after the checkpoint
+            stopped.train()
+        assert stopped.counters.updates == per_batch + 3  # not one update more
+        state = torch.load(tmp_path / "stopped" / "checkpoints" / "last.pt", weights_only=True)
+        assert state["counters"]["updates"] == per_batch + 3
+        assert len(state["open_batch"]["losses"]) == 3
+
+        cfg = tiny_config(**budget)
+        cfg.resume = str(tmp_path / "stopped" / "checkpoints" / "last.pt")
+        resumed = Trainer(cfg, tmp_path / "stopped")
+        resumed.train()
+        a, b = _params(full), _params(resumed)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
+        def rows(run):
+            with (run / "metrics.csv").open() as f:
+                return [{k: v for k, v in r.items() if k != "fps"} for r in csv.DictReader(f)]
+
+        assert rows(tmp_path / "stopped") == rows(tmp_path / "full")
