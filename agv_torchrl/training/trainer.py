@@ -95,6 +95,46 @@ class Counters:
         return cls(**{k: int(v) for k, v in data.items() if k in names})
 
 
+def available_memory(device: str) -> int | None:
+    """Bytes free for new tensors on ``device`` (``None`` where the system does not say)."""
+    if device.startswith("cuda"):
+        return int(torch.cuda.mem_get_info(torch.device(device))[0])
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def check_memory(cfg: Config, env: AGVEnv) -> None:
+    """Refuses a run whose replay storage and collection batch would not fit in memory.
+
+    Estimated before anything is allocated, from one step of ``env``: the
+    storage holds ``buffer.capacity`` transitions (without the ground truth),
+    and one batch of ``train.num_envs * max_steps`` steps is held twice while
+    it is stored.
+    """
+    step = env.fake_tensordict()  # one step of every world, "next" included
+    per_world = step.bytes() / env.num_envs
+    transition = step.exclude(*UNREPLAYED_KEYS).bytes() / env.num_envs
+    frames = cfg.train.num_envs * env.max_steps
+    need = cfg.buffer.capacity * transition + 2 * frames * per_world
+    free = available_memory(cfg.device)
+    if free is not None and need > free:
+        gb = 1e9
+        raise MemoryError(
+            f"this run needs about {need / gb:.1f} GB ({cfg.device}): buffer.capacity="
+            f"{cfg.buffer.capacity} transitions of {transition / 1e3:.1f} kB "
+            f"({cfg.buffer.capacity * transition / gb:.1f} GB) and a collection batch of "
+            f"train.num_envs={cfg.train.num_envs} x {env.max_steps} steps "
+            f"({2 * frames * per_world / gb:.1f} GB), but {free / gb:.1f} GB are available: "
+            "lower buffer.capacity or train.num_envs"
+        )
+
+
 def flatten_batch(batch: TensorDictBase) -> TensorDictBase:
     """The collector's postproc: ``[worlds, time]`` to ``[transitions]``, done flags per AGV."""
     return add_agent_done(batch.reshape(-1))
@@ -182,6 +222,7 @@ class Trainer:
         self.optim_actor, self.optim_critic = make_optimizers(self.cfg, self.loss)
 
     def _setup_buffer(self) -> None:
+        check_memory(self.cfg, self.env)
         self.buffer_rng = torch.Generator().manual_seed(self.cfg.seed)
         self.buffer = make_buffer(self.cfg, generator=self.buffer_rng)
 

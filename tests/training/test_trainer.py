@@ -133,3 +133,24 @@ class TestPromptStop:
                 return [{k: v for k, v in r.items() if k != "fps"} for r in csv.DictReader(f)]
 
         assert rows(tmp_path / "stopped") == rows(tmp_path / "full")
+
+
+class TestMemory:
+    def test_a_run_that_cannot_fit_is_refused_before_allocating(self, tiny_config, tmp_path):
+        import agv_torchrl.training.trainer as trainer_module
+
+        cfg = tiny_config()
+        cfg.buffer.capacity = 10**12  # transitions: petabytes
+        with pytest.raises(MemoryError, match=r"buffer.capacity=1000000000000 .* available"):
+            Trainer(cfg, tmp_path)
+        free = trainer_module.available_memory("cpu")
+        assert free is None or free > 10**8  # this machine reports its memory
+
+    def test_a_small_run_fits(self, tiny_config, tmp_path, monkeypatch):
+        import agv_torchrl.training.trainer as trainer_module
+
+        monkeypatch.setattr(trainer_module, "available_memory", lambda device: 10**5)
+        with pytest.raises(MemoryError, match="train.num_envs=4"):
+            Trainer(tiny_config(), tmp_path)  # 100 kB is too little even for the tiny run
+        monkeypatch.setattr(trainer_module, "available_memory", lambda device: 10**9)
+        assert Trainer(tiny_config(), tmp_path / "ok").counters.episode == 0
