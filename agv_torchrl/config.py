@@ -85,6 +85,16 @@ class AlgoConfig:
 
     def __post_init__(self) -> None:
         _choice("algo.name", self.name, ALGORITHMS)
+        # the recorded name is what agv-report files the run under: it must say what trains
+        centralised = self.name.startswith("maddpg")
+        if self.centralised is not centralised:
+            raise ValueError(
+                f"algo.centralised={self.centralised!r}: expected {centralised} for "
+                f"algo.name={self.name!r} (MADDPG's critics are centralised, DDPG's are not); "
+                f"choose the algorithm with algo={'maddpg' if self.centralised else 'ddpg'}"
+                f"{'_per' if self.name.endswith('_per') else ''} instead of setting "
+                "algo.centralised"
+            )
         _choice("algo.actor_update", self.actor_update, ACTOR_UPDATES)
         _choice("algo.gradient", self.gradient, GRADIENTS)
         for name in ("lr_actor", "lr_critic", "temperature", "max_grad_norm"):
@@ -126,6 +136,13 @@ class BufferConfig:
     def __post_init__(self) -> None:
         _choice("buffer.sampler", self.sampler, SAMPLERS)
         _choice("buffer.reduction", self.reduction, REDUCTIONS)
+        if self.sampler == "uniform" and self.reduction != "max":
+            raise ValueError(
+                f"buffer.reduction={self.reduction!r}: expected 'max' with buffer.sampler="
+                "'uniform' (the uniform sampler has no priorities, so it would ignore the "
+                "reduction); pick a prioritized sampler (buffer=rank, buffer=rank_agent0, "
+                "buffer=proportional) or leave buffer.reduction at 'max'"
+            )
         if self.sampler == "proportional" and self.reduction == "agent0":
             raise ValueError(
                 "buffer.reduction='agent0' needs buffer.sampler='rank' (TorchRL's "
@@ -237,12 +254,18 @@ class EvalConfig:
 class CheckpointConfig:
     """When checkpoints are written (``last.pt`` always holds the latest).
 
+    ``save_buffer`` writes the replay buffer beside ``last.pt`` (``last_buffer/``)
+    so that an interrupted run resumes exactly; ``keep_buffer`` keeps it once the
+    run has ended normally (by default it is deleted then: it is most of a run
+    directory's size, about 0.5 GB for two AGVs).
+
     Examples:
-        >>> CheckpointConfig(interval=0).save_buffer
-        True"""
+        >>> CheckpointConfig(interval=0).save_buffer, CheckpointConfig().keep_buffer
+        (True, False)"""
 
     interval: int = 5000
     save_buffer: bool = True
+    keep_buffer: bool = False
 
     def __post_init__(self) -> None:
         if self.interval < 0:
@@ -293,6 +316,19 @@ class Config:
             raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
         if not (self.device == "cpu" or self.device.startswith("cuda")):
             raise ValueError(f"device={self.device!r}: expected 'cpu', 'cuda' or 'cuda:N'")
+        capacity, train = self.buffer.capacity, self.train
+        per_batch = train.num_envs * self.env.max_steps
+        if capacity < per_batch:
+            raise ValueError(
+                f"buffer.capacity={capacity!r}: expected at least train.num_envs * env.max_steps "
+                f"= {train.num_envs} * {self.env.max_steps} = {per_batch} (the transitions of "
+                "one collected batch; a smaller buffer overwrites a batch with itself)"
+            )
+        if train.batch_size > capacity:
+            raise ValueError(
+                f"train.batch_size={train.batch_size!r}: expected at most buffer.capacity="
+                f"{capacity!r} (an update samples train.batch_size transitions from the buffer)"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -328,9 +364,54 @@ def to_config(cfg: DictConfig) -> Config:
     """
     from omegaconf import OmegaConf
 
+    check_known_keys(cfg)
     config = OmegaConf.to_object(cfg)
     check_env(config.env)
     return config
+
+
+def check_known_keys(cfg: DictConfig, prefix: str = "") -> None:
+    """Refuses keys the schema does not have (a typo added with ``+``, e.g. ``+train.num_env=8``).
+
+    Hydra accepts new keys added with ``+`` even into a structured config, and
+    :func:`to_config` would drop them without a word; the run would train
+    without the setting its command line asked for. Each section is compared
+    with the fields of its own schema (a subclass's included), recursively.
+
+    Examples:
+        >>> from omegaconf import OmegaConf
+        >>> cfg = OmegaConf.structured(Config)
+        >>> OmegaConf.update(cfg, "train.num_env", 8, force_add=True)  # what + does
+        >>> check_known_keys(cfg)
+        Traceback (most recent call last):
+        ...
+        ValueError: train.num_env=8: not a key of train.*; did you mean train.num_envs? (expected one of: episodes, num_envs, batch_size, update_every, learning_starts, progress)
+    """
+    import dataclasses
+    import difflib
+
+    from omegaconf import DictConfig, OmegaConf
+
+    schema = OmegaConf.get_type(cfg)
+    if not dataclasses.is_dataclass(schema):
+        return
+    names = [f.name for f in dataclasses.fields(schema)]
+    for key in cfg:
+        if key in names:
+            continue
+        node = cfg._get_node(key, validate_access=False)
+        value = OmegaConf.to_container(node) if OmegaConf.is_config(node) else node._value()
+        match = difflib.get_close_matches(str(key), names, n=1)
+        section = f"{prefix[:-1]}.*" if prefix else "the config"
+        raise ValueError(
+            f"{prefix}{key}={value!r}: not a key of {section}"
+            + (f"; did you mean {prefix}{match[0]}?" if match else "")
+            + f" (expected one of: {', '.join(names)})"
+        )
+    for name in names:
+        node = cfg._get_node(name)
+        if isinstance(node, DictConfig) and not node._is_none() and not node._is_missing():
+            check_known_keys(node, f"{prefix}{name}.")
 
 
 def compose_config(overrides: list[str] | tuple[str, ...] = ()) -> Config:
@@ -378,13 +459,56 @@ def register_configs() -> None:
         >>> "config_schema.yaml" in ConfigStore.instance().repo
         True"""
     from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
 
+    # conf/config.yaml's hydra.run.dir and hydra.output_subdir: see the two functions
+    OmegaConf.register_new_resolver("agv_run_dir", resumed_run_dir, replace=True)
+    OmegaConf.register_new_resolver("agv_hydra_subdir", hydra_subdir, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
     cs.store(group="env", name="env_schema", node=EnvConfig)
     cs.store(group="algo", name="algo_schema", node=AlgoConfig)
     cs.store(group="buffer", name="buffer_schema", node=BufferConfig)
     cs.store(group="logger", name="logger_schema", node=LoggerConfig)
+
+
+def resumed_run_dir(resume: str | None, default: str) -> str:
+    """``hydra.run.dir``: the resumed run's own directory, else ``default`` (a new one).
+
+    A resumed run trains on in the directory of its checkpoint, so Hydra's own
+    output (``train.log``) goes there too instead of into a new
+    ``outputs/DATE/TIME...`` folder. The path rule is the one of
+    ``agv_torchrl.training.run_dir.run_dir_of`` (``config`` may not import
+    ``training``): ``RUN/checkpoints/X.pt`` and ``RUN`` itself give ``RUN``,
+    any other ``.pt`` its folder.
+
+    Examples:
+        >>> resumed_run_dir("outputs/a/checkpoints/last.pt", "outputs/new")
+        'outputs/a'
+        >>> resumed_run_dir(None, "outputs/new")
+        'outputs/new'
+    """
+    if resume is None or str(resume) == "":
+        return default
+    path = Path(str(resume))
+    if path.suffix == ".pt":
+        path = path.parent
+    return str(path.parent if path.name == "checkpoints" else path)
+
+
+def hydra_subdir(resume: str | None) -> str | None:
+    """``hydra.output_subdir``: ``.hydra`` for a new run, none (``null``) for a resumed one.
+
+    A resumed run's directory already holds the ``.hydra/`` of the run as it
+    was started; Hydra would replace it before ``agv-train`` knows whether
+    there is anything left to train. ``agv-train`` records the resumed
+    command's config there itself once it trains (see ``agv_torchrl.train``).
+
+    Examples:
+        >>> hydra_subdir(None), hydra_subdir("run/checkpoints/last.pt")
+        ('.hydra', None)
+    """
+    return ".hydra" if resume is None or str(resume) == "" else None
 
 
 def config_from_dict(data: dict) -> Config:

@@ -32,7 +32,8 @@ def make_tiny_config(**sections):
         ),
         eval=EvalConfig(interval=4, episodes=4, final_episodes=8),
         buffer=BufferConfig(capacity=1000),
-        checkpoint=CheckpointConfig(interval=4),
+        # the tests resume and extend finished runs: keep their buffers (the default drops them)
+        checkpoint=CheckpointConfig(interval=4, keep_buffer=True),
         logger=LoggerConfig(backend="none"),
     )
     for name, values in sections.items():

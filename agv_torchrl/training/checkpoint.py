@@ -170,6 +170,14 @@ def verify_buffer(state: dict, directory: Path) -> None:
         )
 
 
+def remove_buffer(run: RunDir) -> None:
+    """Deletes ``last_buffer/`` (a finished run's checkpoints stay: a resume starts empty)."""
+    buffer_dir = run.checkpoints / "last_buffer"
+    if buffer_dir.is_dir():
+        shutil.rmtree(buffer_dir)
+        log.info("removed the replay buffer %s (checkpoint.keep_buffer=true keeps it)", buffer_dir)
+
+
 def _atomic_save(obj: Any, path: Path) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(obj, tmp)

@@ -92,7 +92,7 @@ def evaluate_checkpoint(
     )
     summary = summarize(evaluate_policy(trained.policy, env, episodes=episodes, seed=seed))
     summary.update(
-        checkpoint=str(state_path),
+        checkpoint=str(Path(state_path).resolve()),
         seed=seed,
         algo=trained.config.algo.name,
         n_agents=trained.config.env.n_agents,

@@ -38,6 +38,7 @@ from agv_torchrl.training.checkpoint import (
     buffer_beside,
     check_same_run,
     read_checkpoint,
+    remove_buffer,
     write_checkpoint,
 )
 from agv_torchrl.training.curves import plot_training_curves
@@ -529,11 +530,14 @@ class Trainer:
         }
 
     def _finish(self) -> None:
-        """Training curves, and the final held-out evaluation of ``last.pt`` (``eval.json``)."""
+        """Training curves; after a normal end, the final held-out evaluation of ``last.pt``
+        (``eval.json``), and the replay buffer goes unless ``checkpoint.keep_buffer``."""
         if self.run.metrics.exists():
             plot_training_curves(self.run.metrics, self.run.curves)
+        if self._stop_signal is not None:  # interrupted: keep everything a resume needs
+            return
         last = self.run.last_checkpoint
-        if self.cfg.eval.final_episodes and last.exists() and self._stop_signal is None:
+        if self.cfg.eval.final_episodes and last.exists():
             evaluate_checkpoint(
                 last,
                 episodes=self.cfg.eval.final_episodes,
@@ -541,3 +545,5 @@ class Trainer:
                 gif_episodes=3,
                 out_dir=self.run.root,
             )
+        if not self.cfg.checkpoint.keep_buffer and self.counters.episode >= self.cfg.train.episodes:
+            remove_buffer(self.run)

@@ -2,6 +2,7 @@ import csv
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -271,3 +272,36 @@ class TestSafeLoading:
         cfg.resume = str(path)
         with pytest.raises(CheckpointError, match=match):
             Trainer(cfg, tmp_path / "elsewhere")
+
+
+class TestSmallRunDirectories:
+    def test_a_finished_run_drops_its_buffer_by_default(self, tiny_config, tmp_path):
+        cfg = tiny_config(checkpoint={"keep_buffer": False})
+        Trainer(cfg, tmp_path).train()
+        assert not (tmp_path / "checkpoints" / "last_buffer").exists()
+        assert (tmp_path / "checkpoints" / "last.pt").is_file()
+        size = sum(p.stat().st_size for p in tmp_path.rglob("*") if p.is_file())
+        assert size < 50e6
+        # extending it resumes with an empty buffer (a warning says so)
+        cfg = tiny_config(train={"episodes": 12}, checkpoint={"keep_buffer": False})
+        cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
+        resumed = Trainer(cfg, tmp_path)
+        assert resumed.counters.episode == 8 and len(resumed.buffer) == 0
+
+    def test_an_interrupted_run_keeps_its_buffer(self, tiny_config, tmp_path):
+        cfg = tiny_config(train={"episodes": 16}, checkpoint={"keep_buffer": False})
+        trainer = Trainer(cfg, tmp_path)
+        ingest = trainer._ingest
+
+        def interrupt(data):
+            ingest(data)
+            if trainer.counters.episode == 8:
+                os.kill(os.getpid(), signal.SIGINT)
+
+        trainer._ingest = interrupt
+        with pytest.raises(KeyboardInterrupt):
+            trainer.train()
+        assert (tmp_path / "checkpoints" / "last_buffer").is_dir()
+        cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
+        resumed = Trainer(cfg, tmp_path)
+        assert len(resumed.buffer) == len(trainer.buffer) > 0
