@@ -154,3 +154,18 @@ class TestMemory:
             Trainer(tiny_config(), tmp_path)  # 100 kB is too little even for the tiny run
         monkeypatch.setattr(trainer_module, "available_memory", lambda device: 10**9)
         assert Trainer(tiny_config(), tmp_path / "ok").counters.episode == 0
+
+
+class TestDeterminism:
+    def test_the_same_seed_gives_the_same_metrics(self, tiny_config, tmp_path):
+        def rows(run):
+            with (run / "metrics.csv").open() as f:
+                return [{k: v for k, v in r.items() if k != "fps"} for r in csv.DictReader(f)]
+
+        cfg = tiny_config(eval={"final_episodes": 0})
+        for name in ("a", "b"):
+            Trainer(cfg, tmp_path / name).train()
+        assert rows(tmp_path / "a") == rows(tmp_path / "b")
+        cfg.seed = 1
+        Trainer(cfg, tmp_path / "c").train()
+        assert rows(tmp_path / "c") != rows(tmp_path / "a")
