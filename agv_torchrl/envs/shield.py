@@ -1,0 +1,122 @@
+"""A one-step safety shield: which rows of the action table lead to a collision-free pose.
+
+For every AGV and every action ``a`` of the table, the next pose is predicted
+with the env's own motion model; the action is *safe* when that pose keeps
+more than the collision distance from
+
+* every static obstacle (exact: they do not move),
+* every moving obstacle at its next position (``position + velocity dt``: a
+  bounce off the arena wall within the step is not predicted),
+* every other AGV at its predicted next position (its current speed along its
+  current heading; a parked AGV stays where it is).
+
+When no action is safe (an AGV already touching something, or boxed in by
+moving bodies), the actions that keep clear of the static obstacles are
+allowed; if none does either, the actions that leave the most room to the
+nearest static obstacle. So the mask never forbids every action (TorchRL's
+masked distributions need at least one), and it never allows an action into
+a static obstacle while a safe one exists.
+
+What it cannot prevent: a collision caused by another AGV's (or a moving
+obstacle's) change of course within the step, contacts between poses (the
+check is at the end of the step, not along the path; at 0.5 m/s and
+``dt = 0.1`` a step is 0.05 m, shorter than the default 0.07 m collision
+distance, so a body cannot be jumped over), and situations in which every
+action collides.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from agv_torchrl.envs.dynamics import bicycle_step, unicycle_step
+
+
+def safe_action_mask(
+    *,
+    position: torch.Tensor,
+    heading: torch.Tensor,
+    speed: torch.Tensor,
+    parked: torch.Tensor,
+    obstacles: torch.Tensor,
+    obstacle_velocity: torch.Tensor,
+    n_static: int,
+    action_table: torch.Tensor,
+    dt: float,
+    collision_distance: float,
+    agent_collision_distance: float,
+    kinematics: str = "unicycle",
+    steering: torch.Tensor | None = None,
+    wheelbase: float = 0.25,
+    max_steering: float = 0.785,
+) -> torch.Tensor:
+    """``[B, n, A]`` bool: the actions whose next pose is collision-free (see the module).
+
+    Args:
+        position: ``[B, n, 2]`` AGV positions.
+        heading: ``[B, n]`` headings.
+        speed: ``[B, n]`` current speeds (to predict the other AGVs).
+        parked: ``[B, n]`` bool, AGVs parked at their targets (every action allowed:
+            the env keeps them still).
+        obstacles: ``[B, M, 2]`` obstacle positions, the ``n_static`` static ones first.
+        obstacle_velocity: ``[B, M, 2]`` their velocities.
+        n_static: how many of the obstacles are static.
+        action_table: ``[A, 2]`` (speed, angular velocity or steering rate) rows.
+        dt: step length.
+        collision_distance: AGV-obstacle centre distance of a collision.
+        agent_collision_distance: AGV-AGV centre distance of a collision.
+        kinematics: ``"unicycle"`` or ``"bicycle"`` (then ``steering`` is needed).
+
+    Examples:
+        >>> table = torch.tensor([[0.5, 0.0], [0.0, 1.0]])   # ahead, or turn on the spot
+        >>> mask = safe_action_mask(
+        ...     position=torch.zeros(1, 1, 2), heading=torch.zeros(1, 1), speed=torch.zeros(1, 1),
+        ...     parked=torch.zeros(1, 1, dtype=torch.bool),
+        ...     obstacles=torch.tensor([[[0.1, 0.0]]]), obstacle_velocity=torch.zeros(1, 1, 2),
+        ...     n_static=1, action_table=table, dt=0.1,
+        ...     collision_distance=0.07, agent_collision_distance=0.07)
+        >>> mask.tolist()  # driving ahead ends 0.05 m from the obstacle
+        [[[False, True]]]
+    """
+    B, n = heading.shape
+    table = action_table.to(position.dtype)
+    v, w = table[:, 0], table[:, 1]  # [A]
+    pos, th = position.unsqueeze(-2), heading.unsqueeze(-1)  # [B, n, 1, 2], [B, n, 1]
+    if kinematics == "unicycle":
+        nxt, _ = unicycle_step(pos, th, v, w, dt)  # [B, n, A, 2]
+    else:
+        nxt, _, _ = bicycle_step(pos, th, steering.unsqueeze(-1), v, w, dt, wheelbase, max_steering)
+    nxt = nxt.expand(B, n, table.shape[0], 2)
+
+    static = obstacles[:, :n_static]
+    static_gap = _gaps(nxt, static)  # [B, n, A, S]
+    clear_static = (static_gap > collision_distance).all(-1)
+    moving = obstacles[:, n_static:] + obstacle_velocity[:, n_static:] * dt
+    clear_moving = (_gaps(nxt, moving) > collision_distance).all(-1)
+    safe = clear_static & clear_moving
+    if n > 1:
+        others, _ = unicycle_step(position, heading, speed.masked_fill(parked, 0.0), 0 * speed, dt)
+        gap = _gaps(nxt, others)  # [B, n, A, n]
+        gap = gap.masked_fill(torch.eye(n, dtype=torch.bool, device=gap.device)[:, None], torch.inf)
+        safe = safe & (gap > agent_collision_distance).all(-1)
+
+    # fall-backs, so that at least one action stays allowed
+    none = ~safe.any(-1, keepdim=True)
+    if bool(none.any()):
+        room = (
+            static_gap.amin(-1)
+            if n_static
+            else torch.full(safe.shape, torch.inf, device=safe.device)
+        )
+        best = room >= room.amax(-1, keepdim=True)
+        fallback = torch.where(clear_static.any(-1, keepdim=True), clear_static, best)
+        safe = torch.where(none, fallback, safe)
+    return safe | parked.unsqueeze(-1)
+
+
+def _gaps(points: torch.Tensor, bodies: torch.Tensor) -> torch.Tensor:
+    """Distances ``[B, n, A, K]`` from candidate poses ``[B, n, A, 2]`` to bodies ``[B, K, 2]``."""
+    if bodies.shape[1] == 0:
+        return points.new_full((*points.shape[:-1], 0), torch.inf)
+    diff = points.unsqueeze(-2) - bodies[:, None, None]
+    return diff.norm(dim=-1)

@@ -1,0 +1,96 @@
+import math
+
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agv_torchrl.envs import AGVEnv
+from agv_torchrl.envs.dynamics import unicycle_step
+from agv_torchrl.envs.shield import safe_action_mask
+
+
+def _mask(env: AGVEnv) -> torch.Tensor:
+    w = env._world
+    return safe_action_mask(
+        position=w.pos,
+        heading=w.heading,
+        speed=w.speed,
+        parked=w.reached,
+        obstacles=w.obstacles,
+        obstacle_velocity=w.obstacle_vel,
+        n_static=env.n_obstacles,
+        action_table=env.action_table,
+        dt=env.dt,
+        collision_distance=env.collision_distance,
+        agent_collision_distance=env.agent_collision_distance,
+    )
+
+
+class TestSafeActionMask:
+    @settings(max_examples=25, deadline=None)
+    @given(seed=st.integers(0, 2**31 - 1), n_obstacles=st.integers(1, 6), steps=st.integers(0, 8))
+    def test_never_allows_a_move_into_a_static_obstacle(self, seed, n_obstacles, steps):
+        env = AGVEnv(num_envs=16, n_agents=2, n_obstacles=n_obstacles, seed=seed)
+        env.reset()
+        for _ in range(steps):  # random worlds, mid-episode too
+            env.step(env.rand_action())
+        w = env._world
+        mask = _mask(env)
+        assert mask.any(-1).all()  # never every action forbidden
+        table = env.action_table
+        nxt, _ = unicycle_step(
+            w.pos.unsqueeze(-2), w.heading.unsqueeze(-1), table[:, 0], table[:, 1], env.dt
+        )
+        static = w.obstacles[:, : env.n_obstacles]
+        gap = (nxt.unsqueeze(-2) - static[:, None, None]).norm(dim=-1).amin(-1)  # [B, n, A]
+        into_static = gap <= env.collision_distance
+        some_clear = (~into_static).any(-1, keepdim=True)
+        allowed_into = mask & into_static & some_clear & ~w.reached.unsqueeze(-1)
+        assert not allowed_into.any()
+
+    def test_a_head_on_course_is_masked(self):
+        table = torch.tensor([[0.5, 0.0], [0.0, 1.0], [0.0, -1.0]])
+        mask = safe_action_mask(
+            position=torch.tensor([[[0.0, 0.0], [0.16, 0.0]]]),
+            heading=torch.tensor([[0.0, math.pi]]),  # facing each other
+            speed=torch.tensor([[0.5, 0.5]]),  # both driving: 0.16 - 2 x 0.05 < 0.07
+            parked=torch.zeros(1, 2, dtype=torch.bool),
+            obstacles=torch.zeros(1, 0, 2),
+            obstacle_velocity=torch.zeros(1, 0, 2),
+            n_static=0,
+            action_table=table,
+            dt=0.1,
+            collision_distance=0.07,
+            agent_collision_distance=0.07,
+        )
+        assert mask[0, :, 0].tolist() == [False, False]  # driving on is forbidden
+        assert mask[0, :, 1:].all()  # turning on the spot keeps 0.11 m
+
+    def test_a_moving_obstacle_is_met_where_it_will_be(self):
+        table = torch.tensor([[0.5, 0.0], [0.0, 1.0]])
+        common = dict(
+            position=torch.zeros(1, 1, 2),
+            heading=torch.zeros(1, 1),
+            speed=torch.zeros(1, 1),
+            parked=torch.zeros(1, 1, dtype=torch.bool),
+            n_static=0,
+            action_table=table,
+            dt=0.1,
+            collision_distance=0.07,
+            agent_collision_distance=0.07,
+        )
+        obstacle = torch.tensor([[[0.2, 0.0]]])
+        still = safe_action_mask(
+            obstacles=obstacle, obstacle_velocity=torch.zeros(1, 1, 2), **common
+        )
+        coming = safe_action_mask(
+            obstacles=obstacle, obstacle_velocity=torch.tensor([[[-1.0, 0.0]]]), **common
+        )
+        assert still[0, 0].tolist() == [True, True]
+        assert coming[0, 0].tolist() == [False, True]  # it will be at 0.1, we at 0.05
+
+    def test_parked_agvs_may_do_anything(self):
+        env = AGVEnv(num_envs=4, n_agents=2, seed=0)
+        env.reset()
+        env._world.reached = torch.ones(4, 2, dtype=torch.bool)
+        assert _mask(env).all()
