@@ -26,6 +26,7 @@ def make_actor(
     noise_sigma: float = 0.1,
     observation_key: NestedKey = ("agents", "observation"),
     action_key: NestedKey = ("agents", "action"),
+    mask_key: NestedKey | None = None,
     device: torch.device | str = "cpu",
 ) -> tuple[ProbabilisticActor, TensorDictModule]:
     """Builds the actor and its exploration policy.
@@ -54,6 +55,10 @@ def make_actor(
         noise_sigma: exploration noise of the continuous actor.
         observation_key: where the observation is read.
         action_key: where the action is written.
+        mask_key: where a boolean ``[*B, n_agents, A]`` action mask is read (e.g.
+            ``("agents", "action_mask")``, the env's safety shield): masked rows
+            are never chosen, in exploration, deterministic mode and the actor
+            loss. ``None``: no mask. Discrete actions only.
         device: parameter device.
 
     Returns:
@@ -81,6 +86,11 @@ def make_actor(
         activation_class=torch.nn.ReLU,
         device=device,
     )
+    if continuous and mask_key is not None:
+        raise ValueError(
+            f"mask_key={mask_key!r} with continuous=True: an action mask selects rows of the "
+            "action table, so it needs discrete actions"
+        )
     if continuous:
         param_key = (*group, "param")
         net = TensorDictModule(mlp, in_keys=[observation_key], out_keys=[param_key])
@@ -109,9 +119,17 @@ def make_actor(
         return actor, TensorDictSequential(actor, noise)
     logits_key = (*group, "logits")
     net = TensorDictModule(mlp, in_keys=[observation_key], out_keys=[logits_key])
+    dist_key = logits_key
+    if mask_key is not None:
+        # the distribution reads masked logits; the loss's logit penalty the raw ones
+        dist_key = (*group, "masked_logits")
+        net = TensorDictSequential(
+            net,
+            TensorDictModule(MaskLogits(), in_keys=[logits_key, mask_key], out_keys=[dist_key]),
+        )
     actor = ProbabilisticActor(
         net,
-        in_keys={"logits": logits_key},
+        in_keys={"logits": dist_key},
         out_keys=[action_key],
         spec=spec,
         distribution_class=GumbelOneHotCategorical,
@@ -120,3 +138,18 @@ def make_actor(
         return_log_prob=False,
     )
     return actor, actor
+
+
+class MaskLogits(torch.nn.Module):
+    """Logits with the masked-out actions pushed to a very low value (never sampled).
+
+    Examples:
+        >>> MaskLogits()(torch.zeros(1, 3), torch.tensor([[True, False, True]])).tolist()
+        [[0.0, -1000000000.0, 0.0]]
+    """
+
+    #: low enough that softmax gives exactly 0, finite so that no NaN can arise
+    LOW = -1e9
+
+    def forward(self, logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return logits.masked_fill(~mask, self.LOW)

@@ -85,3 +85,48 @@ class TestCritic:
         q2 = critic(td2)["agents", "state_action_value"][:, 0]
         # AGV 0's value moves iff its critic is centralised
         assert (not torch.allclose(q1, q2)) == centralised
+
+
+class TestActionMask:
+    def _actor_and_data(self, seed=0):
+        torch.manual_seed(seed)
+        env = AGVEnv(num_envs=64, n_agents=2, seed=seed)
+        actor, explore = make_actor(
+            env.full_action_spec,
+            n_agents=2,
+            observation_dim=env.obs_dim,
+            continuous=False,
+            mask_key=("agents", "action_mask"),
+        )
+        td = env.reset()
+        mask = torch.rand(64, 2, 10) < 0.3
+        mask[..., 7] = True  # at least one allowed action per AGV
+        td["agents", "action_mask"] = mask
+        return actor, explore, TensorDict(td), mask
+
+    def test_masked_actions_are_never_chosen(self):
+        actor, explore, td, mask = self._actor_and_data()
+        for mode in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+            with set_exploration_type(mode):
+                for _ in range(20):
+                    action = explore(td.clone())["agents", "action"]
+                    assert action.sum(-1).eq(1).all()
+                    assert not (action.bool() & ~mask).any()
+
+    def test_the_relaxed_sample_has_gradients_and_no_nan(self):
+        actor, _, td, mask = self._actor_and_data(1)
+        action = actor(td.clone())["agents", "action"]
+        action.sum().backward()
+        grads = [p.grad for p in actor.parameters() if p.grad is not None]
+        assert grads and all(torch.isfinite(g).all() for g in grads)
+
+    def test_a_mask_needs_discrete_actions(self):
+        env = AGVEnv(num_envs=2, n_agents=2, continuous_actions=True)
+        with pytest.raises(ValueError, match="discrete"):
+            make_actor(
+                env.full_action_spec,
+                n_agents=2,
+                observation_dim=env.obs_dim,
+                continuous=True,
+                mask_key=("agents", "action_mask"),
+            )
