@@ -76,10 +76,12 @@ nav:
       - 5. Extending: tutorials/05_extending.md
   - User guide:
       - The AGV world: envs/agv.md
+      - Gymnasium, PettingZoo and VMAS-style faces: envs/faces.md
       - Rank-based replay: replay.md
       - Algorithms and metrics: algorithms.md
       - Configuration: configuration.md
       - Results: results.md
+      - Reliability: reliability.md
       - Architecture: architecture.md
   - API reference:
       - Overview: api/index.md

@@ -10,6 +10,7 @@ import argparse
 import logging
 
 from agv_torchrl.analysis.report import write_report
+from agv_torchrl.analysis.rliable_stats import DEFAULT_REPS, DEFAULT_SEED
 
 log = logging.getLogger("agv_torchrl.report")
 
@@ -25,15 +26,37 @@ def main(argv: list[str] | None = None) -> None:
         default=0.2,
         help="share of training that defines the plateau",
     )
+    parser.add_argument(
+        "--bootstrap-reps",
+        type=int,
+        default=DEFAULT_REPS,
+        help=f"bootstrap resamples of the rliable intervals (default {DEFAULT_REPS})",
+    )
+    parser.add_argument(
+        "--bootstrap-seed",
+        type=int,
+        default=DEFAULT_SEED,
+        help=f"seed of the bootstrap (default {DEFAULT_SEED})",
+    )
     args = parser.parse_args(argv)
+    if args.bootstrap_reps < 1:
+        parser.error(f"--bootstrap-reps {args.bootstrap_reps}: expected an integer >= 1")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         report = write_report(
-            args.sweep_dir, window=args.window, band=args.band, final_fraction=args.final_fraction
+            args.sweep_dir,
+            window=args.window,
+            band=args.band,
+            final_fraction=args.final_fraction,
+            bootstrap_reps=args.bootstrap_reps,
+            bootstrap_seed=args.bootstrap_seed,
         )
     except (FileNotFoundError, ValueError) as err:
         parser.exit(2, f"agv-report: error: {err}\n")
-    log.info("wrote %s (and table3.csv, table4.csv, figure_*agv.png)", report)
+    log.info(
+        "wrote %s (and table3.csv, table4.csv, figure_*agv.png, rliable.csv, marl_eval.json)",
+        report,
+    )
 
 
 if __name__ == "__main__":

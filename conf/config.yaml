@@ -3,8 +3,10 @@
 defaults:
   - config_schema
   - env: dual_agv
-  - buffer: uniform
-  - algo: maddpg_per   # each algo preset picks its buffer (override it with buffer=...)
+  # each algo preset picks its buffer (override it with buffer=...); without an algo
+  # ('~algo') the schema's maddpg_per trains, so its rank buffer is the default here
+  - buffer: rank
+  - algo: maddpg_per
   - logger: none     # metrics.csv only; logger=csv|tensorboard|wandb adds a TorchRL logger
   - _self_
 
@@ -13,8 +15,17 @@ device: cpu
 resume: null
 
 hydra:
+  callbacks:
+    # refuses a new run in a directory that holds another one, before Hydra writes there
+    guard_run_directory:
+      _target_: agv_torchrl.callbacks.GuardRunDirectory
   run:
-    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.runtime.choices.algo}_${hydra.runtime.choices.env}_seed${seed}
+    # a new run: outputs/DATE/TIME_ALGO_ENV_seedS; a resumed one (resume=RUN/checkpoints/X.pt)
+    # goes on in RUN, its log included (agv_run_dir: agv_torchrl/config.py::resumed_run_dir)
+    dir: ${agv_run_dir:${resume},'outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.runtime.choices.algo}_${hydra.runtime.choices.env}_seed${seed}'}
+  # .hydra/ for a new run; a resumed run keeps the .hydra/ it has until agv-train trains
+  # (agv_hydra_subdir: agv_torchrl/config.py::hydra_subdir)
+  output_subdir: ${agv_hydra_subdir:${resume}}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     # one directory per job: ENV/ALGO/<the other overrides>, e.g. dual_agv/maddpg/buffer=rank,seed=0

@@ -1,3 +1,4 @@
+import re
 from pathlib import Path
 
 import pytest
@@ -133,3 +134,88 @@ class TestSchemaMatchesComponents:
         for f in dataclasses.fields(BufferConfig):
             if f.name not in schedule:
                 assert f.name in params, f.name
+
+
+class TestRecordedAlgorithm:
+    def test_deleting_the_algo_group_trains_what_the_recorded_name_says(self):
+        # `agv-train '~algo'` falls back to the schema's algo section (maddpg_per):
+        # its buffer must be maddpg_per's rank replay, not config.yaml's placeholder
+        from agv_torchrl.config import AlgoConfig, BufferConfig
+
+        cfg = to_config(_compose("~algo"))
+        assert cfg.algo == AlgoConfig() and cfg.algo.name == "maddpg_per"
+        assert cfg.buffer == BufferConfig() and cfg.buffer.sampler == "rank"
+
+    @pytest.mark.parametrize(
+        "overrides,message",
+        [
+            (("algo=maddpg", "algo.centralised=false"), "algo.centralised=False: expected True"),
+            (("algo=ddpg_per", "algo.centralised=true"), "algo.centralised=True: expected False"),
+            (("~algo", "algo.centralised=false"), "algo.name='maddpg_per'"),
+        ],
+    )
+    def test_a_critic_that_contradicts_the_name_is_refused(self, overrides, message):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            to_config(_compose(*overrides))
+
+    @pytest.mark.parametrize(
+        "overrides",
+        [("algo=maddpg", "buffer=rank"), ("algo=ddpg", "buffer=proportional")],
+    )
+    def test_any_algorithm_still_takes_any_buffer(self, overrides):
+        # documented (docs/algorithms.md); agv-report gives such runs rows of their own
+        assert isinstance(to_config(_compose(*overrides)), Config)
+
+
+class TestNonsenseIsRefused:
+    @pytest.mark.parametrize(
+        "overrides,message",
+        [
+            (
+                ("buffer.capacity=3000", "train.batch_size=4096"),
+                "train.batch_size=4096: expected at most buffer.capacity=3000",
+            ),
+            (
+                ("buffer.capacity=2000",),  # one batch: 100 worlds x 25 steps
+                "buffer.capacity=2000: expected at least train.num_envs * env.max_steps = 100 * 25 = 2500",
+            ),
+            (("+train.num_env=8",), "train.num_env=8: not a key of train.*; did you mean "),
+            (("+env.n_agent=3",), "env.n_agent=3: not a key of env.*; did you mean env.n_agents?"),
+            (("+seeds=3",), "seeds=3: not a key of the config; did you mean seed?"),
+            (("env.arena_size=0.1",), "env.arena_size=0.1: expected"),
+            (
+                ("algo=maddpg", "buffer.reduction=agent0"),
+                "buffer.reduction='agent0': expected 'max' with buffer.sampler='uniform'",
+            ),
+            (
+                ("algo=ddpg_per", "buffer.sampler=uniform"),
+                "buffer.reduction='agent0': expected 'max' with buffer.sampler='uniform'",
+            ),
+        ],
+    )
+    def test_refused_before_any_work(self, overrides, message):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            to_config(_compose(*overrides))
+
+    def test_the_unknown_key_message_names_the_close_match(self):
+        with pytest.raises(ValueError) as err:
+            to_config(_compose("+train.num_env=8"))
+        assert "did you mean train.num_envs?" in str(err.value)
+
+    def test_arena_message_names_the_values(self):
+        with pytest.raises(ValueError) as err:
+            to_config(_compose("env.arena_size=0.1"))
+        text = str(err.value)
+        assert "min_target_distance=0.3" in text and "min_separation=0.2" in text
+
+    def test_limits_are_inclusive(self):
+        cfg = to_config(
+            _compose("buffer.capacity=2500", "train.batch_size=2500", "train.learning_starts=0")
+        )
+        assert cfg.buffer.capacity == 2500
+
+
+class TestSizesThatCannotFit:
+    def test_a_fleet_too_large_for_memory_is_refused_before_allocating(self):
+        with pytest.raises(ValueError, match=r"env.n_agents=1000000 AGVs .* GB available"):
+            to_config(_compose("env.n_agents=1000000"))

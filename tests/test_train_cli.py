@@ -104,3 +104,92 @@ class TestSignals:
         assert (tmp_path / "run" / "eval.json").is_file()
         wrong_seed = _run([*args, "seed=5", f"resume={tmp_path}/run/checkpoints/last.pt"], tmp_path)
         assert wrong_seed.returncode != 0 and "seed=0 (now 5)" in wrong_seed.stderr
+
+
+def _files(run):
+    """Every file of a run directory with its content (to see that nothing was touched)."""
+    return {
+        p.relative_to(run).as_posix(): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()
+    }
+
+
+class TestFinalSummaryAndResume:
+    def test_the_summary_is_the_final_held_out_evaluation_and_a_finished_run_is_left_alone(
+        self, tmp_path
+    ):
+        import json
+
+        out = _run([*TINY, f"hydra.run.dir={tmp_path}/run"], cwd=tmp_path)
+        assert out.returncode == 0, out.stderr[-2000:]
+        run = tmp_path / "run"
+        final = json.loads((run / "eval.json").read_text())
+        log = out.stderr + out.stdout
+        expected = (
+            f"eval coverage {final['coverage']:.3f} ± {final['coverage_ci95']:.3f}, eval "
+            f"collision rate {final['collision_rate']:.4f} ± "
+            f"{final['collision_rate_ci95']:.4f}, eval reward {final['reward']:.2f} ± "
+            f"{final['reward_ci95']:.2f}: the final held-out evaluation ({run / 'eval.json'}: "
+            "8 worlds, seed 2000003, checkpoint at episode 8; mean ± 95% half-width over the "
+            "worlds)"
+        )
+        (done,) = [line for line in log.splitlines() if "done: 8 episodes, reward " in line]
+        assert done.endswith(expected)
+        # the same command again, resumed from the finished run: nothing to train
+        before = _files(run)
+        again = _run([*TINY, f"resume={run}/checkpoints/last.pt"], cwd=tmp_path)
+        assert again.returncode == 0, again.stderr[-2000:]
+        assert (
+            f"nothing to train: {run}/checkpoints/last.pt is at episode 8 and "
+            "train.episodes=8; to train further, raise train.episodes (e.g. train.episodes=16)"
+        ) in again.stderr + again.stdout
+        after = _files(run)
+        log_lines = after.pop("train.log", b"")
+        assert after == {k: v for k, v in before.items() if k != "train.log"}
+        assert b"nothing to train" in log_lines  # the log of the command, in the run
+        assert not (tmp_path / "outputs").exists()
+
+    def test_a_resumed_run_logs_into_its_own_directory(self, tmp_path):
+        import json
+
+        first = _run(
+            [*TINY, "eval.final_episodes=0", f"hydra.run.dir={tmp_path}/run"], cwd=tmp_path
+        )
+        assert first.returncode == 0, first.stderr[-2000:]
+        assert (
+            "eval coverage n/a, eval collision rate n/a: no final evaluation "
+            "(eval.final_episodes=0, no eval.json); agv-eval "
+            f"checkpoint={tmp_path / 'run' / 'checkpoints' / 'last.pt'} evaluates the policy"
+        ) in first.stderr + first.stdout
+        # resume without hydra.run.dir, with a path relative to the working directory
+        out = _run(
+            [
+                *[a for a in TINY if not a.startswith("train.episodes")],
+                "train.episodes=16",
+                "resume=run/checkpoints/last.pt",
+            ],
+            cwd=tmp_path,
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert not (tmp_path / "outputs").exists()  # no stray Hydra folder
+        run = tmp_path / "run"
+        assert "resuming run/checkpoints/last.pt" in (run / "train.log").read_text()
+        final = json.loads((run / "eval.json").read_text())
+        assert final["checkpoint"] == str(run.resolve() / "checkpoints" / "last.pt")
+        assert final["train_episodes"] == 16
+        # the run's recorded config is the one its files now come from
+        recorded = (run / ".hydra" / "config.yaml").read_text()
+        assert "episodes: 16" in recorded and "resume: run/checkpoints/last.pt" in recorded
+        assert "resume=run/checkpoints/last.pt" in (run / ".hydra" / "overrides.yaml").read_text()
+
+
+class TestRunDirectoryGuard:
+    def test_a_new_run_over_a_finished_one_is_refused_before_hydra_writes(self, tmp_path):
+        run = tmp_path / "run"
+        first = _run([*TINY, f"hydra.run.dir={run}"], tmp_path)
+        assert first.returncode == 0, first.stderr[-2000:]
+        files = {p: p.read_bytes() for p in run.rglob("*") if p.is_file() and p.name != "train.log"}
+        second = _run([*TINY, "seed=3", f"hydra.run.dir={run}"], tmp_path)
+        assert second.returncode == 1
+        assert "already holds a run" in second.stderr and "resume=" in second.stderr
+        # nothing of the finished run changed: not its metrics, not its .hydra/config.yaml
+        assert {p: p.read_bytes() for p in files} == files

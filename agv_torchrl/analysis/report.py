@@ -3,7 +3,18 @@
 It reads only what runs wrote: ``.hydra/config.yaml`` (which algorithm, how many
 AGVs, which seed), ``metrics.csv`` (the curves) and ``eval.json`` (the final
 held-out evaluation). It writes ``report.md``, ``table3.csv``, ``table4.csv``
-and one ``figure_<N>agv.png`` per number of AGVs into the sweep directory.
+and one ``figure_<N>agv.png`` per number of AGVs into the sweep directory,
+beside them the rliable statistics (:mod:`agv_torchrl.analysis.rliable_stats`:
+``rliable.csv``, ``rliable.json``, ``rliable_*_<N>agv.png``) and every run's
+evaluations for marl-eval (:mod:`agv_torchrl.analysis.marl_eval`:
+``marl_eval.json``).
+
+A bad file spoils its own run only: a run whose ``.hydra/config.yaml`` or
+``eval.json`` cannot be read, or whose ``metrics.csv`` has a malformed row, is
+listed under "Missing or incomplete runs" and left out of the tables. A
+``metrics.csv`` whose last row was cut while it was written (fewer cells than
+the header, or no line end) keeps its complete rows: the cut row is dropped,
+and the run is both counted and listed with that problem.
 
 Convergence rule (configurable): smooth the training reward with a moving
 average over ``window`` episodes; its plateau is the mean of the smoothed curve
@@ -25,7 +36,9 @@ from statistics import NormalDist, mean, stdev
 
 import numpy as np
 
+from agv_torchrl.analysis.marl_eval import write_marl_eval
 from agv_torchrl.analysis.plotting import ALGO_ORDER, moving_average, plot_figures
+from agv_torchrl.analysis.rliable_stats import DEFAULT_REPS, DEFAULT_SEED, rliable_report
 from agv_torchrl.training.run_dir import RunDir, final_eval_problem, read_metrics
 
 log = logging.getLogger(__name__)
@@ -92,6 +105,8 @@ class Run:
         'maddpg (buffer=rank, max)'
         >>> Run(Path("r"), "maddpg_per", 2, 0, buffer=("rank", "max")).variant
         'maddpg_per'
+        >>> Run(Path("r"), "maddpg_per", 2, 0, buffer=("uniform", "max")).variant  # not the paper's
+        'maddpg_per (buffer=uniform)'
     """
 
     path: Path
@@ -102,6 +117,15 @@ class Run:
     metrics: dict[str, list[float]] | None = None
     final_eval: dict | None = None
     problems: list[str] = field(default_factory=list)
+    #: False when ``.hydra/config.yaml`` could not be read (algo, AGVs and seed unknown)
+    readable: bool = True
+
+    @property
+    def label(self) -> str:
+        """``algo, N AGVs, seed S`` as the report lists the run (``config unreadable``)."""
+        if not self.readable:
+            return "config unreadable"
+        return f"{self.algo}, {self.n_agents} AGVs, seed {self.seed}"
 
     @property
     def variant(self) -> str:
@@ -185,34 +209,35 @@ def find_runs(sweep: Path) -> list[Run]:
         >>> find_runs(Path(tempfile.mkdtemp()))
         []
     """
-    from omegaconf import OmegaConf
-
+    unreadable = _unreadable_errors()
     runs = []
     for cfg_path in sorted(sweep.rglob(".hydra/config.yaml")):
         run_dir = RunDir(cfg_path.parent.parent)
-        cfg = OmegaConf.load(cfg_path)
-        run = Run(
-            run_dir.root,
-            str(cfg.algo.name),
-            int(cfg.env.n_agents),
-            int(cfg.seed),
-            buffer=(str(cfg.buffer.sampler), str(cfg.buffer.reduction)),
-        )
+        try:
+            run, expected = _run_of_config(run_dir, cfg_path)
+        except unreadable as err:  # this run is broken, not the report
+            run = Run(run_dir.root, "?", 0, -1, readable=False)
+            run.problems.append(f".hydra/config.yaml cannot be read ({_reason(err)})")
+            runs.append(run)
+            continue
         if run_dir.metrics.is_file():
-            try:
-                run.metrics = read_metrics(run_dir.metrics)
-            except ValueError as err:
-                run.problems.append(str(err))
+            run.metrics, problems = read_run_metrics(run_dir.metrics)
+            run.problems += problems
         else:
             run.problems.append("no metrics.csv")
         if run_dir.final_eval.is_file():
-            run.final_eval = json.loads(run_dir.final_eval.read_text())
-            problem = final_eval_problem(
-                run.final_eval,
-                train_episodes=int(cfg.train.episodes),
-                episodes=int(cfg.eval.final_episodes),
-                seed=int(cfg.eval.final_seed),
-            )
+            try:
+                run.final_eval = json.loads(run_dir.final_eval.read_text())
+                problem = final_eval_problem(run.final_eval, **expected)
+                lacking = [
+                    k
+                    for k in ("coverage", "collision_rate")
+                    if not isinstance(run.final_eval.get(k), (int, float))
+                ]
+                if problem is None and lacking:
+                    problem = f"eval.json has no number under {', '.join(lacking)}"
+            except (OSError, UnicodeDecodeError, ValueError, AttributeError) as err:
+                run.final_eval, problem = None, f"eval.json cannot be read ({_reason(err)})"
             if problem is not None:  # e.g. replaced by another evaluation: not Table 4's
                 run.final_eval = None
                 run.problems.append(problem)
@@ -220,6 +245,99 @@ def find_runs(sweep: Path) -> list[Run]:
             run.problems.append("no eval.json (crashed or unfinished)")
         runs.append(run)
     return runs
+
+
+def _reason(err: BaseException) -> str:
+    """The first line of an error, with its type: ``ParserError: while parsing ...``."""
+    lines = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {lines[0] if lines else ''}".rstrip(": ")
+
+
+def _unreadable_errors() -> tuple[type[BaseException], ...]:
+    """What reading a damaged ``.hydra/config.yaml`` can raise (YAML, missing keys, types)."""
+    import yaml
+    from omegaconf.errors import OmegaConfBaseException
+
+    return (
+        OSError,
+        UnicodeDecodeError,
+        yaml.YAMLError,
+        OmegaConfBaseException,
+        AttributeError,
+        KeyError,
+        TypeError,
+        ValueError,
+    )
+
+
+def _run_of_config(run_dir: RunDir, cfg_path: Path) -> tuple[Run, dict]:
+    """The :class:`Run` a ``.hydra/config.yaml`` describes, and what its ``eval.json`` must say."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(cfg_path)
+    run = Run(
+        run_dir.root,
+        str(cfg.algo.name),
+        int(cfg.env.n_agents),
+        int(cfg.seed),
+        buffer=(str(cfg.buffer.sampler), str(cfg.buffer.reduction)),
+    )
+    expected = {
+        "train_episodes": int(cfg.train.episodes),
+        "episodes": int(cfg.eval.final_episodes),
+        "seed": int(cfg.eval.final_seed),
+    }
+    return run, expected
+
+
+def read_run_metrics(path: Path) -> tuple[dict[str, list[float]] | None, list[str]]:
+    """A run's ``metrics.csv`` as columns, and its problems (``None``: no usable rows).
+
+    The file is checked row by row before
+    :func:`~agv_torchrl.training.run_dir.read_metrics` reads it: a last row
+    cut while it was written (fewer cells than the header, or no line end: a
+    crash, a full disk) is dropped and said; any other row whose cell count is
+    not the header's makes the file unusable.
+
+    Examples:
+        >>> import tempfile
+        >>> p = Path(tempfile.mkdtemp()) / "metrics.csv"
+        >>> _ = p.write_text("episode,reward\\r\\n4,1.5\\r\\n8,2.5\\r\\n12")
+        >>> columns, problems = read_run_metrics(p)
+        >>> columns["reward"], problems
+        ([1.5, 2.5], ['metrics.csv: the last row (line 4) was cut while it was written (1 of 2 cells, no line end) and is dropped; the 2 complete rows are used'])
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        return None, [f"metrics.csv cannot be read ({_reason(err)})"]
+    rows = [(n, row) for n, row in enumerate(csv.reader(text.splitlines()), 1) if row]
+    if len(rows) < 2:
+        return None, ["metrics.csv has no rows"]
+    width = len(rows[0][1])
+    for n, row in rows[1:-1]:
+        if len(row) != width:
+            return None, [f"metrics.csv line {n} has {len(row)} cells, expected {width}"]
+    last_line, last = rows[-1]
+    ended = text.endswith(("\n", "\r"))
+    if len(last) > width:
+        return None, [f"metrics.csv line {last_line} has {len(last)} cells, expected {width}"]
+    cut = len(last) < width or not ended
+    try:
+        columns = read_metrics(path)
+    except (ValueError, TypeError) as err:
+        return None, [str(err)]
+    if not cut:
+        return columns, []
+    complete = len(rows) - 2
+    how = f"{len(last)} of {width} cells" + ("" if ended else ", no line end")
+    problem = (
+        f"metrics.csv: the last row (line {last_line}) was cut while it was written ({how}) "
+        f"and is dropped; the {complete} complete rows are used"
+    )
+    if not complete:
+        return None, [problem.split("; ")[0] + "; no complete row is left"]
+    return {key: values[:-1] for key, values in columns.items()}, [problem]
 
 
 def _eval_at(run: Run, episode: float, key: str) -> float:
@@ -289,9 +407,19 @@ def _fmt(value: float, half: float, digits: int) -> str:
 
 
 def write_report(
-    sweep: str | Path, *, window: int = 500, band: float = 0.05, final_fraction: float = 0.2
+    sweep: str | Path,
+    *,
+    window: int = 500,
+    band: float = 0.05,
+    final_fraction: float = 0.2,
+    bootstrap_reps: int = DEFAULT_REPS,
+    bootstrap_seed: int = DEFAULT_SEED,
 ) -> Path:
     """Writes ``report.md``, ``table3.csv``, ``table4.csv`` and the figures; returns report.md.
+
+    Also the rliable section (``bootstrap_reps`` resamples seeded by
+    ``bootstrap_seed``, see :func:`~agv_torchrl.analysis.rliable_stats.rliable_report`)
+    and ``marl_eval.json``.
 
     Examples:
         >>> import tempfile
@@ -361,14 +489,14 @@ def write_report(
             f"{_fmt(r['collision_rate_final'], r['collision_rate_final_ci95'], 4)} | "
             f"{_fmt(r['paper_coverage'], math.nan, 3)} | {_fmt(r['paper_collision_rate'], math.nan, 3)} |"
         )
+    lines += rliable_report(usable, sweep, reps=bootstrap_reps, seed=bootstrap_seed)
+    write_marl_eval(usable, sweep / "marl_eval.json")
     lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     broken = [r for r in runs if r.problems]
     if broken:
         lines += ["", "## Missing or incomplete runs", ""]
         lines += [
-            f"- `{r.path.relative_to(sweep)}` ({r.algo}, {r.n_agents} AGVs, seed {r.seed}): "
-            f"{'; '.join(r.problems)}"
-            for r in broken
+            f"- `{r.path.relative_to(sweep)}` ({r.label}): {'; '.join(r.problems)}" for r in broken
         ]
     report = sweep / "report.md"
     report.write_text("\n".join(lines) + "\n")

@@ -16,6 +16,7 @@ from agv_torchrl.envs.dynamics import (
     paper_action_table,
     unicycle_step,
 )
+from agv_torchrl.envs.info import INFO_KEYS, info_spec  # noqa: F401 (INFO_KEYS: re-exported)
 from agv_torchrl.envs.rewards import RewardWeights, agv_reward
 from agv_torchrl.envs.scenario import sample_agents, sample_obstacles
 from agv_torchrl.envs.validation import (
@@ -23,25 +24,15 @@ from agv_torchrl.envs.validation import (
     check_continuous_action,
     check_int,
     check_positive,
+    check_spawn_room,
+    check_world_memory,
     decode_checked_one_hot,
 )
+from agv_torchrl.envs.vmas_compat import VmasCompatMixin
 from agv_torchrl.envs.world import World
 
-INFO_KEYS = (
-    "position",
-    "heading",
-    "speed",
-    "target",
-    "distance_to_target",
-    "collided",
-    "reached",
-    "episode_collisions",
-    "episode_reward",
-    "episode_steps",
-)
 
-
-class AGVEnv(EnvBase):
+class AGVEnv(VmasCompatMixin, EnvBase):
     """Multi-AGV path planning: each AGV drives to its own target among obstacles.
 
     ``num_envs`` independent worlds are simulated as one batch
@@ -79,10 +70,13 @@ class AGVEnv(EnvBase):
     ``truncated`` after ``max_steps`` steps. Collisions do not end an episode.
 
     Ground truth is written at every step under ``("agents", "info", key)`` for
-    ``key`` in :data:`INFO_KEYS`, and obstacle positions under
+    ``key`` in :data:`INFO_KEYS`, all ``float32`` as in VMAS (flags 1.0 / 0.0, counts
+    as whole numbers: see :mod:`agv_torchrl.envs.info`), and obstacle positions under
     ``("obstacles", "position")`` ``[*B, n_obstacles + n_moving_obstacles, 2]``.
     These tensors are the env's own state, handed out without a copy (the env
     never writes them in place): clone them before modifying them in place.
+    ``render(mode="rgb_array", env_index=0)`` and ``world.dt`` follow VMAS
+    (:class:`~agv_torchrl.envs.vmas_compat.VmasCompatMixin`).
 
     Args:
         num_envs: number of worlds in the batch.
@@ -220,6 +214,7 @@ class AGVEnv(EnvBase):
                 f"max_target_distance={max_target_distance!r}: expected >= "
                 f"min_target_distance={min_target_distance!r}"
             )
+        check_spawn_room(arena_size, min_separation, min_target_distance)
         if pre_collision_radius <= max(collision_distance, agent_collision_distance):
             raise ValueError(
                 f"pre_collision_radius={pre_collision_radius!r}: expected > the collision "
@@ -312,6 +307,7 @@ class AGVEnv(EnvBase):
             num_candidates=16,
         )
         self.obstacles_on_path = obstacles_on_path
+        check_world_memory(num_envs, n_agents, self.obs_dim, n_bodies, device)
         # the other AGVs seen by AGV i, in turn after it (i + 1, i + 2, ... mod n): [n, n-1]
         idx = torch.arange(n_agents, device=device)
         self._others = (idx.unsqueeze(0) + idx[1:].unsqueeze(1)).T % n_agents
@@ -390,23 +386,10 @@ class AGVEnv(EnvBase):
                 dtype=torch.float32,
             )
         self.action_spec = Composite(agents=Composite(action=action, shape=(B, n)), shape=(B,))
-        info = Composite(
-            position=Unbounded((B, n, 2), device=dev),
-            heading=Unbounded((B, n), device=dev),
-            speed=Unbounded((B, n), device=dev),
-            target=Unbounded((B, n, 2), device=dev),
-            distance_to_target=Unbounded((B, n), device=dev),
-            collided=Categorical(2, (B, n), dtype=torch.bool, device=dev),
-            reached=Categorical(2, (B, n), dtype=torch.bool, device=dev),
-            episode_collisions=Unbounded((B, n), dtype=torch.int64, device=dev),
-            episode_reward=Unbounded((B, n), device=dev),
-            episode_steps=Unbounded((B, n), dtype=torch.int64, device=dev),
-            shape=(B, n),
-        )
         self.observation_spec = Composite(
             agents=Composite(
                 observation=Unbounded((B, n, self.obs_dim), device=dev),
-                info=info,
+                info=info_spec(B, n, dev),
                 shape=(B, n),
             ),
             obstacles=Composite(position=Unbounded((B, M, 2), device=dev), shape=(B, M)),
@@ -437,8 +420,9 @@ class AGVEnv(EnvBase):
             collided=z(B, n, dtype=torch.bool),
             obstacles=z(B, M, 2),
             obstacle_vel=z(B, M, 2),
-            ep_steps=z(B, n, dtype=torch.int64),
-            ep_collisions=z(B, n, dtype=torch.int64),
+            dt=self._dt,
+            ep_steps=z(B, n),  # counters are float32, like every info entry
+            ep_collisions=z(B, n),
             ep_reward=z(B, n),
             distance=z(B, n),
         )
@@ -660,8 +644,8 @@ class AGVEnv(EnvBase):
                 "speed": w.speed,
                 "target": w.target,
                 "distance_to_target": w.distance,
-                "collided": w.collided,
-                "reached": w.reached,
+                "collided": w.collided.to(parked.dtype),  # flags as 1.0 / 0.0 (see info.py)
+                "reached": parked.squeeze(-1),
                 "episode_collisions": w.ep_collisions,
                 "episode_reward": w.ep_reward,
                 "episode_steps": w.ep_steps,

@@ -14,6 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from agv_torchrl.envs.agv_env import AGVEnv
+from agv_torchrl.envs.info import info_to_numpy
 from agv_torchrl.envs.rendering import render_frames
 
 _RENDERED = (
@@ -127,6 +128,5 @@ class AGVGymEnv(gym.Env):
 
     @staticmethod
     def _info(td) -> dict[str, Any]:
-        info = td["agents", "info"][0, 0]
-        # copies: the env hands out its state tensors, and gymnasium users keep infos
-        return {k: v.cpu().numpy().copy() for k, v in sorted(info.items())}
+        # copies (the env hands out its state tensors), flags as bool, counts as int64
+        return info_to_numpy(td["agents", "info"][0, 0])

@@ -2,7 +2,8 @@
 
 Frames are drawn from the ground truth a rollout carries (``("agents", "info")``
 and ``("obstacles", "position")``), so any rollout or collector batch can be
-rendered after the fact.
+rendered after the fact (:func:`render_frames`); :func:`render_state` draws one
+state, as ``AGVEnv.render`` does.
 """
 
 from __future__ import annotations
@@ -83,50 +84,129 @@ def render_frames(
     ).cpu()
     done = rollout["next", "done"].squeeze(-1).cpu()
 
+    frames = []
+    start = 0
+    for t in range(positions.shape[0]):
+        frames.append(
+            _draw(
+                positions[start : t + 1],
+                headings[t],
+                targets[t],
+                reached[t],
+                obstacles[t],
+                arena_size=arena_size,
+                goal_radius=goal_radius,
+                collision_distance=collision_distance,
+                n_moving_obstacles=n_moving_obstacles,
+                size=size,
+            )
+        )
+        if t >= 1 and bool(done[t - 1]):
+            start = t + 1  # the episode ended at this frame: the next one starts afresh
+    return frames
+
+
+def render_state(
+    state: TensorDictBase,
+    *,
+    world: int = 0,
+    arena_size: float = 1.0,
+    goal_radius: float = 0.1,
+    collision_distance: float = 0.07,
+    n_moving_obstacles: int = 0,
+    size: int = 256,
+) -> np.ndarray:
+    """Renders one state of one world as an RGB frame (as :func:`render_frames`, without trails).
+
+    Args:
+        state: a tensordict the env returned (``reset`` output, or ``td["next"]``
+            of a step) of batch size ``[num_envs]``, or one world's ``[]``: its
+            ``("agents", "info")`` and ``("obstacles", "position")`` are drawn.
+        world: which world to draw when ``state`` has a world dimension.
+        arena_size: half-width of the arena (pass ``**env.render_options``).
+        goal_radius: radius of the drawn targets.
+        collision_distance: radius of the drawn obstacles.
+        n_moving_obstacles: the last ones of the obstacle list are drawn hollow.
+        size: frame width and height in pixels.
+
+    Returns:
+        ``uint8 [size, size, 3]``.
+
+    Examples:
+        >>> from agv_torchrl.envs import AGVEnv
+        >>> env = AGVEnv(num_envs=2, n_agents=2, seed=0)
+        >>> frame = render_state(env.reset(), world=1, size=64, **env.render_options)
+        >>> frame.shape, frame.dtype
+        ((64, 64, 3), dtype('uint8'))
+    """
+    if state.batch_dims == 1:
+        state = state[world]
+    elif state.batch_dims != 0:
+        raise ValueError(
+            f"state of batch size {tuple(state.batch_size)}: expected [] or [num_envs]"
+        )
+    info = state["agents", "info"]
+    position = info["position"].cpu()
+    return _draw(
+        position[None],
+        info["heading"].cpu(),
+        info["target"].cpu(),
+        info["reached"].cpu(),
+        state["obstacles", "position"].cpu(),
+        arena_size=arena_size,
+        goal_radius=goal_radius,
+        collision_distance=collision_distance,
+        n_moving_obstacles=n_moving_obstacles,
+        size=size,
+    )
+
+
+def _draw(
+    trail: torch.Tensor,
+    heading: torch.Tensor,
+    target: torch.Tensor,
+    reached: torch.Tensor,
+    obstacles: torch.Tensor,
+    *,
+    arena_size: float,
+    goal_radius: float,
+    collision_distance: float,
+    n_moving_obstacles: int,
+    size: int,
+) -> np.ndarray:
+    """One frame: ``trail`` ``[T, n, 2]`` ends at the current positions; the rest is now."""
     scale = size / (2 * arena_size)
 
     def px(point) -> tuple[float, float]:
         return (float(point[0]) + arena_size) * scale, (arena_size - float(point[1])) * scale
 
-    frames = []
-    start = 0
-    for t in range(positions.shape[0]):
-        image = Image.new("RGB", (size, size), (250, 250, 250))
-        draw = ImageDraw.Draw(image)
-        n_obs = obstacles.shape[1]
-        r_obs = max(collision_distance * scale, 2)
-        for j in range(n_obs):
-            x, y = px(obstacles[t, j])
-            moving = j >= n_obs - n_moving_obstacles
-            draw.ellipse(
-                (x - r_obs, y - r_obs, x + r_obs, y + r_obs),
-                outline=(60, 60, 60),
-                fill=None if moving else (60, 60, 60),
-                width=2,
-            )
-        for i in range(positions.shape[1]):
-            color = _COLORS[i % len(_COLORS)]
-            tx, ty = px(targets[t, i])
-            r_goal = goal_radius * scale
-            draw.ellipse(
-                (tx - r_goal, ty - r_goal, tx + r_goal, ty + r_goal), outline=color, width=2
-            )
-            trail = [px(p) for p in positions[start : t + 1, i]]
-            if len(trail) > 1:
-                draw.line(trail, fill=color, width=1)
-            x, y = px(positions[t, i])
-            r = max(0.04 * scale, 3)
-            draw.ellipse(
-                (x - r, y - r, x + r, y + r), fill=color if not reached[t, i] else (0, 200, 0)
-            )
-            h = float(headings[t, i])
-            draw.line(
-                (x, y, x + 2 * r * math.cos(h), y - 2 * r * math.sin(h)), fill=(0, 0, 0), width=2
-            )
-        frames.append(np.asarray(image))
-        if t >= 1 and bool(done[t - 1]):
-            start = t + 1  # the episode ended at this frame: the next one starts afresh
-    return frames
+    image = Image.new("RGB", (size, size), (250, 250, 250))
+    draw = ImageDraw.Draw(image)
+    n_obs = obstacles.shape[0]
+    r_obs = max(collision_distance * scale, 2)
+    for j in range(n_obs):
+        x, y = px(obstacles[j])
+        moving = j >= n_obs - n_moving_obstacles
+        draw.ellipse(
+            (x - r_obs, y - r_obs, x + r_obs, y + r_obs),
+            outline=(60, 60, 60),
+            fill=None if moving else (60, 60, 60),
+            width=2,
+        )
+    for i in range(trail.shape[1]):
+        color = _COLORS[i % len(_COLORS)]
+        tx, ty = px(target[i])
+        r_goal = goal_radius * scale
+        draw.ellipse((tx - r_goal, ty - r_goal, tx + r_goal, ty + r_goal), outline=color, width=2)
+        path = [px(p) for p in trail[:, i]]
+        if len(path) > 1:
+            draw.line(path, fill=color, width=1)
+        x, y = px(trail[-1, i])
+        r = max(0.04 * scale, 3)
+        draw.ellipse((x - r, y - r, x + r, y + r), fill=color if not reached[i] else (0, 200, 0))
+        h = float(heading[i])
+        draw.line((x, y, x + 2 * r * math.cos(h), y - 2 * r * math.sin(h)), fill=(0, 0, 0), width=2)
+    return np.asarray(image)
 
 
 def write_gif(frames: list[np.ndarray], path: str | Path, *, fps: int = 10) -> Path:

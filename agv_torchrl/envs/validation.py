@@ -36,6 +36,84 @@ def check_positive(name: str, value) -> None:
         raise ValueError(f"{name}={value!r}: expected a finite number > 0")
 
 
+def check_spawn_room(arena_size: float, min_separation: float, min_target_distance: float) -> None:
+    """The arena must hold a target at ``min_target_distance`` from a start.
+
+    Starts and targets are drawn in ``[-h, h]^2`` with ``h = arena_size -
+    min_separation / 2`` (:mod:`~agv_torchrl.envs.scenario`); a target at the
+    least distance must fit in every direction from the centre of that square,
+    ``h >= min_target_distance``. A smaller arena was accepted before, with every
+    start on one point and the targets outside the arena.
+
+    Examples:
+        >>> check_spawn_room(1.0, 0.2, 0.3)
+        >>> check_spawn_room(0.1, 0.2, 0.3)
+        Traceback (most recent call last):
+        ...
+        ValueError: arena_size=0.1: expected arena_size - min_separation / 2 >= min_target_distance (starts and targets are drawn in the spawn square [-h, h]^2, h = arena_size - min_separation / 2), got h = 0 with min_separation=0.2 and min_target_distance=0.3: enlarge arena_size or lower min_separation or min_target_distance
+    """
+    half = arena_size - min_separation / 2
+    if half >= min_target_distance:
+        return
+    raise ValueError(
+        f"arena_size={arena_size!r}: expected arena_size - min_separation / 2 >= "
+        "min_target_distance (starts and targets are drawn in the spawn square [-h, h]^2, "
+        f"h = arena_size - min_separation / 2), got h = {half:.3g} with min_separation="
+        f"{min_separation!r} and min_target_distance={min_target_distance!r}: enlarge "
+        "arena_size or lower min_separation or min_target_distance"
+    )
+
+
+def available_memory(device: torch.device | str) -> int | None:
+    """Bytes free for new tensors on ``device`` (``None`` where the system does not say).
+
+    Examples:
+        >>> free = available_memory("cpu")
+        >>> free is None or free > 0
+        True
+    """
+    device = torch.device(device)
+    if device.type == "cuda":
+        return int(torch.cuda.mem_get_info(device)[0])
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def check_world_memory(
+    num_envs: int, n_agents: int, obs_dim: int, n_bodies: int, device: torch.device | str
+) -> None:
+    """Refuses a batch of worlds whose tensors would not fit in memory, before allocating them.
+
+    Per world, a step holds the observations ``[n_agents, obs_dim]`` a few times
+    over (the state, the specs, the step's output and its ``"next"``), the
+    pairwise AGV offsets ``[n_agents, n_agents]`` and the AGV-obstacle offsets;
+    the estimate counts 4 bytes a value, 4 copies.
+
+    Examples:
+        >>> check_world_memory(1024, 2, 21, 3, "cpu")
+        >>> check_world_memory(1, 1_000_000, 3_000_009, 3, "cpu")
+        Traceback (most recent call last):
+        ...
+        ValueError: n_agents=1000000 AGVs in each of num_envs=1 worlds need about 80000 GB ...
+    """
+    values = num_envs * n_agents * (obs_dim + 2 * n_agents + 2 * n_bodies)
+    need = 4 * 4 * values
+    free = available_memory(device)
+    if free is not None and need > free:
+        raise ValueError(
+            f"n_agents={n_agents} AGVs in each of num_envs={num_envs} worlds need about "
+            f"{need / 1e9:.0f} GB on {device} ({obs_dim} observation values per AGV, "
+            f"{n_agents} x {n_agents} AGV pairs per world), more than the "
+            f"{free / 1e9:.1f} GB available: lower n_agents or num_envs"
+        )
+
+
 def check_continuous_action(
     action: torch.Tensor, shape: tuple[int, int], *, low: torch.Tensor, high: torch.Tensor
 ) -> None:

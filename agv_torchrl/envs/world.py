@@ -32,11 +32,12 @@ class World:
     speed: torch.Tensor  # [B, n]
     steering: torch.Tensor  # [B, n], bicycle only
     target: torch.Tensor  # [B, n, 2]
-    reached: torch.Tensor  # [B, n] bool: parked at its target
-    collided: torch.Tensor  # [B, n] bool, at the last step
+    reached: torch.Tensor  # [B, n] bool: parked at its target (1.0 / 0.0 in the infos)
+    collided: torch.Tensor  # [B, n] bool, at the last step (1.0 / 0.0 in the infos)
     obstacles: torch.Tensor  # [B, M, 2], static then moving
     obstacle_vel: torch.Tensor  # [B, M, 2]
-    ep_steps: torch.Tensor  # [B, n] int64: the world's step count, per AGV
-    ep_collisions: torch.Tensor  # [B, n] int64
+    ep_steps: torch.Tensor  # [B, n] float32, whole numbers: the world's step count, per AGV
+    ep_collisions: torch.Tensor  # [B, n] float32, whole numbers
     ep_reward: torch.Tensor  # [B, n]
     distance: torch.Tensor  # [B, n]: to the target, at the last observation
+    dt: float  # the integration step (s), a constant: VMAS's ``world.dt``

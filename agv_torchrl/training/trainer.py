@@ -30,6 +30,7 @@ from torchrl.record.loggers import get_logger
 from agv_torchrl.config import Config
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.metrics import episode_metrics, summarize
+from agv_torchrl.envs.validation import available_memory
 from agv_torchrl.objectives import add_agent_done
 from agv_torchrl.training.builders import make_buffer, make_env, make_learner, make_optimizers
 from agv_torchrl.training.checkpoint import (
@@ -94,20 +95,6 @@ class Counters:
     def from_dict(cls, data: dict) -> Counters:
         names = {f.name for f in fields(cls)}
         return cls(**{k: int(v) for k, v in data.items() if k in names})
-
-
-def available_memory(device: str) -> int | None:
-    """Bytes free for new tensors on ``device`` (``None`` where the system does not say)."""
-    if device.startswith("cuda"):
-        return int(torch.cuda.mem_get_info(torch.device(device))[0])
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return None
 
 
 def check_memory(cfg: Config, env: AGVEnv) -> None:

@@ -129,3 +129,81 @@ class TestReport:
         final.write_text(json.dumps(summary | {"episodes": 16, "seed": 7}))  # agv-eval's, say
         with pytest.raises(ValueError, match="none is complete .*not the run's final evaluation"):
             write_report(copy, window=4)
+
+
+class TestBrokenRunFiles:
+    """One bad file makes its run broken (listed), never the whole report."""
+
+    @staticmethod
+    def _copy(sweep, tmp_path):
+        copy = tmp_path / "sweep"
+        for algo in ("ddpg", "maddpg_per"):
+            shutil.copytree(sweep / "single_agv" / algo / "seed0", copy / algo / "seed0")
+        return copy
+
+    def test_an_unparseable_config_is_listed_and_the_rest_reported(self, sweep, tmp_path):
+        copy = self._copy(sweep, tmp_path)
+        bad = copy / "maddpg" / "seed3"
+        shutil.copytree(sweep / "single_agv" / "ddpg" / "seed1", bad)
+        (bad / ".hydra" / "config.yaml").write_text("algo: {name: [maddpg\nseed: 3\n")
+        text = write_report(copy, window=4).read_text()
+        rows = list(csv.DictReader((copy / "table3.csv").open()))
+        assert {(r["algo"], r["seeds"]) for r in rows} == {("ddpg", "1"), ("maddpg_per", "1")}
+        section = text.split("## Missing or incomplete runs")[1]
+        assert "`maddpg/seed3`" in section and ".hydra/config.yaml cannot be read" in section
+
+    def test_a_config_without_the_needed_keys_is_listed(self, sweep, tmp_path):
+        copy = self._copy(sweep, tmp_path)
+        bad = copy / "maddpg" / "seed4"
+        shutil.copytree(sweep / "single_agv" / "ddpg" / "seed1", bad)
+        (bad / ".hydra" / "config.yaml").write_text("seed: 4\n")
+        text = write_report(copy, window=4).read_text()
+        assert "`maddpg/seed4`" in text.split("## Missing or incomplete runs")[1]
+
+    def test_a_metrics_row_cut_mid_write_is_dropped_and_said(self, sweep, tmp_path):
+        from agv_torchrl.analysis.report import find_runs
+
+        copy = self._copy(sweep, tmp_path)
+        metrics = copy / "ddpg" / "seed0" / "metrics.csv"
+        lines = metrics.read_text().splitlines()
+        complete = len(lines) - 1
+        cut = ",".join(lines[-1].split(",")[:3])  # a crash while writing the next row
+        metrics.write_text("\r\n".join(lines) + "\r\n" + cut)
+        run = next(r for r in find_runs(copy) if r.algo == "ddpg")
+        assert len(run.metrics["episode"]) == complete  # the complete rows, all of them
+        assert run.metrics["reward"][-1] == run.metrics["reward"][-1]  # not NaN
+        (problem,) = run.problems
+        assert "last row" in problem and "cut" in problem and "dropped" in problem
+        text = write_report(copy, window=4).read_text()
+        assert "`ddpg/seed0`" in text.split("## Missing or incomplete runs")[1]
+        rows = list(csv.DictReader((copy / "table3.csv").open()))
+        assert ("ddpg", "1") in {(r["algo"], r["seeds"]) for r in rows}  # still counted
+
+    def test_a_last_row_without_its_line_end_is_cut_too(self, sweep, tmp_path):
+        from agv_torchrl.analysis.report import find_runs
+
+        copy = self._copy(sweep, tmp_path)
+        metrics = copy / "ddpg" / "seed0" / "metrics.csv"
+        lines = metrics.read_text().splitlines()
+        metrics.write_text("\r\n".join(lines[:-1]) + "\r\n" + lines[-1][:-1])  # cut in a cell
+        run = next(r for r in find_runs(copy) if r.algo == "ddpg")
+        assert len(run.metrics["episode"]) == len(lines) - 2
+        assert "no line end" in run.problems[0]
+
+    def test_a_short_row_before_the_last_makes_the_run_broken(self, sweep, tmp_path):
+        from agv_torchrl.analysis.report import find_runs
+
+        copy = self._copy(sweep, tmp_path)
+        metrics = copy / "ddpg" / "seed0" / "metrics.csv"
+        lines = metrics.read_text().splitlines()
+        lines[1] = ",".join(lines[1].split(",")[:2])
+        metrics.write_text("\r\n".join(lines) + "\r\n")
+        run = next(r for r in find_runs(copy) if r.algo == "ddpg")
+        assert run.metrics is None and "line 2 has 2 cells" in run.problems[0]
+
+    def test_an_unreadable_eval_json_is_listed(self, sweep, tmp_path):
+        copy = self._copy(sweep, tmp_path)
+        (copy / "ddpg" / "seed0" / "eval.json").write_text('{"coverage": 0.5,')
+        text = write_report(copy, window=4).read_text()
+        section = text.split("## Missing or incomplete runs")[1]
+        assert "`ddpg/seed0`" in section and "eval.json cannot be read" in section

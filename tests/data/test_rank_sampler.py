@@ -650,6 +650,33 @@ class TestRankPrioritizedSampler:
             sampler.update_priority(torch.tensor([-2]), torch.tensor([1.0]))
         assert sampler.size == 1
 
+    def test_an_update_past_the_filled_part_of_the_storage_is_refused(self):
+        # before: accepted (the sampler then held 11 priorities for 10 entries) and the
+        # next sample failed with "was the storage filled or emptied without its buffer?"
+        sampler = RankPrioritizedSampler(100)
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), sampler=sampler, batch_size=8)
+        rb.extend(TensorDict({"obs": torch.zeros(10, 1)}, [10]))
+        before = sampler.probabilities()
+        with pytest.raises(IndexError, match=r"index 57 .*the storage holds 10 entries"):
+            rb.update_priority(torch.tensor([3, 57]), torch.tensor([1.0, 2.0]))
+        with pytest.raises(IndexError, match=r"index 10 "):
+            sampler.update_priority(10, 1.0, storage=rb.storage)
+        torch.testing.assert_close(sampler.probabilities(), before)  # nothing changed
+        assert sampler.size == 10 and rb.sample().shape == (8,)
+        rb.update_priority(torch.tensor([9]), torch.tensor([5.0]))  # the last filled slot
+        assert int(sampler.probabilities().argmax()) == 9
+
+    def test_the_per_agent_buffer_refuses_an_index_past_the_filled_part(self):
+        from agv_torchrl.data import make_replay_buffer
+
+        rb = make_replay_buffer("rank", capacity=50, batch_size=4)
+        rb.extend(TensorDict({"obs": torch.zeros(6, 1)}, [6]))
+        batch = TensorDict({"index": torch.tensor([0, 20])}, [2])
+        batch["agents"] = TensorDict({"td_error": torch.rand(2, 2)}, [2, 2])
+        with pytest.raises(IndexError, match=r"index 20 .*6 entries"):
+            rb.update_tensordict_priority(batch)
+        assert rb.sampler.size == 6
+
     def test_sampling_an_empty_buffer(self):
         sampler = RankPrioritizedSampler(5)
         with pytest.raises(RuntimeError, match="empty buffer"):

@@ -512,6 +512,28 @@ class TestValidation:
             AGVEnv(**kwargs)
 
     @pytest.mark.parametrize(
+        ("kwargs", "named"),
+        [
+            # starts and targets are drawn in [-h, h]^2, h = L - s/2: 0.1 - 0.1 = 0 here
+            ({"arena_size": 0.1}, "arena_size=0.1: expected"),
+            ({"arena_size": 0.2}, "arena_size=0.2: expected"),
+            ({"arena_size": 0.3, "min_separation": 0.5}, "min_separation=0.5"),
+            ({"min_target_distance": 0.7, "arena_size": 0.4}, "min_target_distance=0.7"),
+        ],
+    )
+    def test_an_arena_too_small_for_the_spawn_rules_is_refused(self, kwargs, named):
+        # before: accepted, with every AGV spawned on the same point and targets outside
+        with pytest.raises(ValueError, match=re.escape(named)) as err:
+            AGVEnv(**kwargs)
+        assert "spawn square" in str(err.value)
+
+    def test_the_smallest_arena_that_fits_spawns_inside(self):
+        # h = 0.4 - 0.2 / 2 = 0.3 = min_target_distance: the limit is accepted
+        env = AGVEnv(num_envs=256, arena_size=0.4, seed=0)
+        target = env.reset()["agents", "info", "target"]
+        assert (target.abs() <= env.arena_size).all(-1).float().mean() > 0.9
+
+    @pytest.mark.parametrize(
         ("bad", "named"),
         [
             (torch.zeros(4, 2, 11), "shape (4, 2, 11)"),
@@ -638,7 +660,7 @@ class TestTorchRLIntegration:
         td = env.rollout(30, break_when_any_done=False)
         nxt = td["next"]
         torch.testing.assert_close(
-            nxt["step_count"].squeeze(-1), nxt["agents", "info", "episode_steps"][..., 0]
+            nxt["step_count"].squeeze(-1), nxt["agents", "info", "episode_steps"][..., 0].long()
         )
         torch.testing.assert_close(
             nxt["agents", "episode_reward_sum"].squeeze(-1), nxt["agents", "info", "episode_reward"]

@@ -9,7 +9,7 @@ from PIL import Image
 from tensordict import TensorDict
 
 from agv_torchrl.envs import AGVEnv
-from agv_torchrl.envs.rendering import _COLORS, render_frames, write_gif
+from agv_torchrl.envs.rendering import _COLORS, render_frames, render_state, write_gif
 
 BACKGROUND = (250, 250, 250)
 
@@ -98,6 +98,58 @@ class TestRenderFrames:
         frames = render_frames(data, size=100)
         assert colored(frames[2], (0, 200, 0)).any()
         assert not colored(frames[1], (0, 200, 0)).any()
+
+
+class TestRenderState:
+    def test_one_state_is_the_matching_frame_without_its_trail(self):
+        data = scripted_rollout()
+        frame = render_state(data[0], size=100)  # the first state: no trail in either
+        np.testing.assert_array_equal(frame, render_frames(data, size=100)[0])
+
+    def test_world_dimension_and_bad_batch_size(self):
+        env = AGVEnv(num_envs=3, n_agents=2, seed=0)
+        td = env.reset()
+        np.testing.assert_array_equal(render_state(td, world=2), render_state(td[2]))
+        with pytest.raises(ValueError, match=r"batch size \(3, 1\)"):
+            render_state(td.unsqueeze(1))
+
+
+class TestEnvRender:
+    """``AGVEnv.render``, VMAS's signature: the current state of one world."""
+
+    def test_frame_of_the_current_state(self):
+        env = AGVEnv(num_envs=3, n_agents=2, seed=0)
+        td = env.reset()
+        frame = env.render(mode="rgb_array", env_index=1, agent_index_focus=None)
+        assert frame.shape == (256, 256, 3) and frame.dtype == np.uint8
+        np.testing.assert_array_equal(frame, render_state(td, world=1, **env.render_options))
+        assert not np.array_equal(frame, env.render(env_index=0))  # another world
+        env.step(env.rand_action(td))
+        assert not np.array_equal(frame, env.render(env_index=1))  # the AGVs moved
+        assert env.render(size=64, agent_index_focus=1).shape == (64, 64, 3)
+
+    def test_parked_agv_is_green(self):
+        env = AGVEnv(num_envs=1, seed=0)
+        env.reset()
+        assert not colored(env.render(), (0, 200, 0)).any()
+        env._world.reached = torch.ones(1, 1, dtype=torch.bool)  # test-only: a new tensor
+        assert colored(env.render(), (0, 200, 0)).any()
+
+    @pytest.mark.parametrize(
+        "kwargs, match",
+        [
+            ({"mode": "human"}, "mode='human': expected 'rgb_array'"),
+            ({"env_index": 2}, r"env_index=2: expected 0 <= env_index < 2"),
+            ({"env_index": -1}, "env_index=-1"),
+            ({"env_index": 0.5}, "env_index=0.5: expected an integer"),
+            ({"agent_index_focus": 3}, "agent_index_focus=3"),
+        ],
+    )
+    def test_bad_arguments(self, kwargs, match):
+        env = AGVEnv(num_envs=2, n_agents=3, seed=0)
+        env.reset()
+        with pytest.raises(ValueError, match=match):
+            env.render(**kwargs)
 
 
 class TestWriteGif:

@@ -74,3 +74,27 @@ def check_values(value: np.ndarray, idx: np.ndarray) -> None:
         f"value(s), e.g. {value[first]} for index {int(idx[first])}; "
         "no priority was changed"
     )
+
+
+def check_filled(idx: np.ndarray, slot: np.ndarray, filled: int) -> None:
+    """Raises an ``IndexError`` unless every index holds an entry of a storage of ``filled``.
+
+    An index holds an entry when the sampler has registered it (``slot != -1``)
+    or the storage has filled it (``idx < filled``: a storage filled without
+    the sampler is synced at the next sample).
+
+    Examples:
+        >>> slot = np.array([5, 7, -1, -1])
+        >>> check_filled(np.array([0, 1]), slot, 2)
+        >>> check_filled(np.array([1, 3]), slot, 2)
+        Traceback (most recent call last):
+        ...
+        IndexError: index 3 holds no entry: the storage holds 2 entries (update_priority sets the priority of stored entries; entries are added by extending the buffer); no priority was changed
+    """
+    empty = (slot[idx] == -1) & (idx >= filled)
+    if empty.any():
+        raise IndexError(
+            f"index {int(idx[np.flatnonzero(empty)[0]])} holds no entry: the storage holds "
+            f"{filled} entries (update_priority sets the priority of stored entries; entries "
+            "are added by extending the buffer); no priority was changed"
+        )

@@ -29,7 +29,7 @@ from torchrl.data.replay_buffers.storages import Storage
 
 import agv_torchrl.data.rank as _package  # DEFAULT_BACKEND and HAVE_NUMBA, read at each use
 from agv_torchrl.data.rank._numba import NumbaRankOrder
-from agv_torchrl.data.rank.inputs import check_values, flat_index, priority_values
+from agv_torchrl.data.rank.inputs import check_filled, check_values, flat_index, priority_values
 from agv_torchrl.data.rank.keys import pack, priorities_of, slots_of
 from agv_torchrl.data.rank.law import _RankLaw
 from agv_torchrl.data.rank.order import NumpyRankOrder, RankOrder
@@ -322,7 +322,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
 
     def mark_update(self, index: int | torch.Tensor, *, storage: Storage | None = None) -> None:
         """Gives the written slots the current maximum priority (called by the writer)."""
-        self.update_priority(index, self.default_priority, storage=storage)
+        self._set_priority(index, self.default_priority, storage=storage)
         # the buffer calls ``extend``/``add`` with this same object right after
         self._marked = index
 
@@ -330,7 +330,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         marked, self._marked = self._marked, None
         if index is marked:
             return
-        self.update_priority(index, self.default_priority)
+        self._set_priority(index, self.default_priority, storage=None)
 
     def reduce(self, priority: torch.Tensor) -> torch.Tensor:
         """Reduces a ``[batch, ...]`` priority to ``[batch]`` with :attr:`reduction`.
@@ -366,13 +366,35 @@ class RankPrioritizedSampler(PrioritizedSampler):
                 last priority is kept.
 
         Keyword Args:
-            storage: the storage, needed only for multi-dimensional indices.
+            storage: the storage (a buffer's ``update_priority`` passes its own);
+                needed for multi-dimensional indices. With it, an index must
+                hold an entry: an index past the filled part of the storage is
+                refused (it would give an entry that does not exist a priority).
+                Without it, any index within ``max_capacity`` is accepted and
+                gets an entry (the sampler used on its own).
 
         Raises:
             ValueError: if a priority is NaN, infinite or negative, or the
                 shapes of ``index`` and ``priority`` do not match.
             IndexError: if an index is outside ``[0, max_capacity)`` (other
-                than ``-1``).
+                than ``-1``), or, with ``storage``, past its filled part.
+        """
+        self._set_priority(index, priority, storage=storage, filled_only=storage is not None)
+
+    def _set_priority(
+        self,
+        index: int | torch.Tensor,
+        priority: float | torch.Tensor,
+        *,
+        storage: Storage | None,
+        filled_only: bool = False,
+    ) -> None:
+        """:meth:`update_priority`; ``filled_only=False`` also registers new entries.
+
+        The writer's paths (``mark_update``, ``extend``, ``add``) and the sync
+        with a storage filled without the sampler give new entries their
+        priority through here; only :meth:`update_priority` with a storage
+        checks that every index holds an entry.
         """
         idx = flat_index(index, storage)
         n = idx.shape[0]
@@ -396,6 +418,8 @@ class RankPrioritizedSampler(PrioritizedSampler):
                 f"index {int(bad[0])} is out of range for a sampler of max_capacity="
                 f"{self._max_capacity} ({len(bad)} such indices)"
             )
+        if filled_only:
+            check_filled(idx, self._order.slot, len(storage))
         check_values(value, idx)
         idx, keys, vmax, finite = self._order.keys_of(idx, value, self._eps)
         if self._max_raw is None or vmax > self._max_raw:
@@ -425,8 +449,15 @@ class RankPrioritizedSampler(PrioritizedSampler):
             missing = np.flatnonzero(self._order.slot[:size] == -1)
             if len(missing) == size - self.size:
                 logger.debug("registering %d entries with the default priority", len(missing))
-                self.update_priority(torch.from_numpy(missing), self.default_priority)
+                self._set_priority(torch.from_numpy(missing), self.default_priority, storage=None)
                 return size
+        beyond = np.flatnonzero(self._order.slot[size:] != -1)
+        if size < self.size and len(beyond):
+            raise RuntimeError(
+                f"RankPrioritizedSampler holds priorities for slots the storage has not filled "
+                f"(e.g. index {int(beyond[0]) + size}; the storage holds {size} entries): "
+                "update_priority was called without storage= at an index that holds no entry"
+            )
         raise RuntimeError(
             f"RankPrioritizedSampler holds {self.size} priorities but the storage holds "
             f"{size} entries; was the storage filled or emptied without its buffer?"
