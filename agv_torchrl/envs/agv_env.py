@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
+from torchrl.data import Binary, Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
 from agv_torchrl.envs.dynamics import (
@@ -19,6 +19,7 @@ from agv_torchrl.envs.dynamics import (
 from agv_torchrl.envs.info import INFO_KEYS, info_spec  # noqa: F401 (INFO_KEYS: re-exported)
 from agv_torchrl.envs.rewards import RewardWeights, agv_reward
 from agv_torchrl.envs.scenario import sample_agents, sample_obstacles
+from agv_torchrl.envs.shield import safe_action_mask_of
 from agv_torchrl.envs.validation import (
     check_categorical_action,
     check_continuous_action,
@@ -119,6 +120,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             has reached its target; with ``False`` every episode lasts
             ``max_steps`` steps (parked AGVs wait), which keeps batched worlds in
             lockstep (the trainer uses this).
+        action_mask: publish the safety shield's mask of collision-free actions as
+            ``("agents", "action_mask")`` ``[*B, n, A]`` bool, for TorchRL's masked
+            distributions and ``ActionMask`` transform (:mod:`agv_torchrl.envs.shield`;
+            discrete actions only).
         validate_actions: check every action's shape, dtype, range and
             finiteness (costs a device sync per step).
         device: torch device of the simulation.
@@ -173,6 +178,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         proximity_weight: float = 1.0,
         pre_collision_radius: float = 0.15,
         terminate_on_completion: bool = True,
+        action_mask: bool = False,
         validate_actions: bool = True,
         device: torch.device | str | None = None,
         seed: int | None = None,
@@ -289,6 +295,11 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self.wheelbase = float(wheelbase)
         self.max_steering = float(max_steering)
         self.validate_actions = validate_actions
+        if action_mask and continuous_actions:
+            raise ValueError(
+                "action_mask=True: the mask selects table rows, not continuous_actions"
+            )
+        self.action_mask = action_mask
         self.terminate_on_completion = terminate_on_completion
         self._spawn = dict(
             arena_size=self.arena_size,
@@ -395,6 +406,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             obstacles=Composite(position=Unbounded((B, M, 2), device=dev), shape=(B, M)),
             shape=(B,),
         )
+        if self.action_mask:
+            A = self.action_table.shape[0]
+            mask = Binary(A, shape=(B, n, A), device=dev, dtype=torch.bool)
+            self.observation_spec["agents", "action_mask"] = mask
         self.reward_spec = Composite(
             agents=Composite(reward=Unbounded((B, n, 1), device=dev), shape=(B, n)),
             shape=(B,),
@@ -654,6 +669,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             device=dev,
         )
         agents = {"observation": observation, "info": info}
+        if self.action_mask:
+            agents["action_mask"] = safe_action_mask_of(self)
         if reward is not None:
             agents["reward"] = reward.unsqueeze(-1)
         truncated = w.ep_steps[:, :1] >= self.max_steps

@@ -27,9 +27,46 @@ action collides.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from agv_torchrl.envs.dynamics import bicycle_step, unicycle_step
+
+if TYPE_CHECKING:
+    from agv_torchrl.envs.agv_env import AGVEnv
+
+
+def safe_action_mask_of(env: AGVEnv) -> torch.Tensor:
+    """:func:`safe_action_mask` for the current state of ``env``'s worlds ``[B, n, A]``.
+
+    ``AGVEnv(action_mask=True)`` publishes it as ``("agents", "action_mask")``.
+
+    Examples:
+        >>> from agv_torchrl.envs import AGVEnv
+        >>> env = AGVEnv(num_envs=4, n_agents=2, seed=0, action_mask=True)
+        >>> mask = env.reset()["agents", "action_mask"]
+        >>> mask.shape, mask.dtype, bool(mask.any(-1).all())
+        (torch.Size([4, 2, 10]), torch.bool, True)
+    """
+    w = env._world
+    return safe_action_mask(
+        position=w.pos,
+        heading=w.heading,
+        speed=w.speed,
+        parked=w.reached,
+        obstacles=w.obstacles,
+        obstacle_velocity=w.obstacle_vel,
+        n_static=env.n_obstacles,
+        action_table=env.action_table,
+        dt=env.dt,
+        collision_distance=env.collision_distance,
+        agent_collision_distance=env.agent_collision_distance,
+        kinematics=env.kinematics,
+        steering=w.steering,
+        wheelbase=env.wheelbase,
+        max_steering=env.max_steering,
+    )
 
 
 def safe_action_mask(

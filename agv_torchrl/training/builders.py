@@ -97,6 +97,7 @@ def make_learner(cfg: Config, env: AGVEnv) -> Learner:
             temperature=algo.temperature,
             gradient=algo.gradient,
             noise_sigma=algo.noise_sigma,
+            mask_key=("agents", "action_mask") if env.action_mask else None,
             device=cfg.device,
         )
         critic = make_critic(

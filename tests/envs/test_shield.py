@@ -94,3 +94,47 @@ class TestSafeActionMask:
         env.reset()
         env._world.reached = torch.ones(4, 2, dtype=torch.bool)
         assert _mask(env).all()
+
+
+class TestPublishedMask:
+    def test_the_mask_spec_passes_check_env_specs(self):
+        from torchrl.envs.utils import check_env_specs
+
+        env = AGVEnv(num_envs=8, n_agents=3, seed=0, action_mask=True)
+        check_env_specs(env)
+        spec = env.observation_spec["agents", "action_mask"]
+        assert spec.shape == (8, 3, 10) and spec.dtype == torch.bool
+        assert "action_mask" not in AGVEnv(num_envs=2, n_agents=2).observation_spec["agents"]
+
+    def test_torchrl_action_mask_transform_and_masked_random_actions(self):
+        from torchrl.envs import ActionMask, TransformedEnv
+
+        env = TransformedEnv(
+            AGVEnv(num_envs=8, n_agents=2, seed=1, action_mask=True),
+            ActionMask(action_key=("agents", "action"), mask_key=("agents", "action_mask")),
+        )
+        td = env.reset()
+        for _ in range(10):
+            td = env.rand_step(td)
+            chosen = td["agents", "action"].bool()
+            assert not (chosen & ~td["agents", "action_mask"]).any()
+            td = td["next"]
+
+    def test_the_package_actor_respects_the_mask_in_training_and_evaluation(
+        self, tiny_config, tmp_path
+    ):
+        from agv_torchrl.training import Trainer
+
+        cfg = tiny_config(env={"action_mask": True}, eval={"final_episodes": 8})
+        trainer = Trainer(cfg, tmp_path)
+        summary = trainer.train()
+        assert summary["updates"] > 0
+        rollout = trainer.eval_env.rollout(25, trainer.actor, break_when_any_done=False)
+        chosen = rollout["agents", "action"].bool()
+        assert not (chosen & ~rollout["agents", "action_mask"]).any()
+
+    def test_continuous_actions_cannot_be_masked(self):
+        import pytest
+
+        with pytest.raises(ValueError, match="action_mask=True"):
+            AGVEnv(num_envs=1, continuous_actions=True, action_mask=True)
