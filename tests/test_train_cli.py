@@ -106,6 +106,29 @@ class TestSignals:
         assert wrong_seed.returncode != 0 and "seed=0 (now 5)" in wrong_seed.stderr
 
 
+class TestClusterSignal:
+    def test_sigusr2_before_a_slurm_time_limit_checkpoints_too(self, tmp_path):
+        args = [a for a in TINY if not a.startswith("train.episodes")]
+        args += ["train.episodes=4000", f"hydra.run.dir={tmp_path}/run"]
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "agv_torchrl.train", *args],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        metrics = tmp_path / "run" / "metrics.csv"
+        deadline = time.time() + 120
+        while time.time() < deadline and not (
+            metrics.exists() and len(metrics.read_text().splitlines()) > 1
+        ):
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGUSR2)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == -signal.SIGUSR2, err[-2000:]
+        assert (tmp_path / "run" / "checkpoints" / "interrupted.pt").is_file()
+
+
 def _files(run):
     """Every file of a run directory with its content (to see that nothing was touched)."""
     return {

@@ -427,7 +427,11 @@ class Trainer:
         from tqdm.auto import tqdm
 
         cfg = self.cfg
-        previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        # SIGUSR2: what submitit sends before a SLURM time limit (POSIX only)
+        stops = [signal.SIGINT, signal.SIGTERM]
+        if hasattr(signal, "SIGUSR2"):
+            stops.append(signal.SIGUSR2)
+        previous = {s: signal.getsignal(s) for s in stops}
 
         def on_signal(signum, frame):  # stop at the next update, checkpoint, end
             if self._stop_signal is not None:  # a second one: end right after the checkpoint
