@@ -13,7 +13,6 @@ from torchrl.envs import EnvBase
 from agv_torchrl.envs.dynamics import (
     KINEMATICS,
     bicycle_step,
-    paper_action_table,
     unicycle_step,
 )
 from agv_torchrl.envs.info import INFO_KEYS, info_spec  # noqa: F401 (INFO_KEYS: re-exported)
@@ -27,6 +26,7 @@ from agv_torchrl.envs.validation import (
     check_positive,
     check_spawn_room,
     check_world_memory,
+    checked_action_table,
     decode_checked_one_hot,
 )
 from agv_torchrl.envs.vmas_compat import VmasCompatMixin
@@ -226,31 +226,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 f"pre_collision_radius={pre_collision_radius!r}: expected > the collision "
                 f"distances ({collision_distance!r}, {agent_collision_distance!r})"
             )
-        table = (
-            paper_action_table()
-            if action_table is None
-            else torch.as_tensor(action_table, dtype=torch.float32)
-        )
-        if table.ndim != 2 or table.shape[-1] != 2 or table.shape[0] < 1:
-            raise ValueError(
-                f"action_table of shape {tuple(table.shape)}: expected [A, 2] rows of "
-                "(speed, angular velocity)"
-            )
-        bad = ~torch.isfinite(table).all(-1) | (table[:, 0] < 0)
-        if bad.any():
-            row = int(bad.nonzero()[0])
-            raise ValueError(
-                f"action_table row {row} = {table[row].tolist()}: expected finite "
-                "(speed >= 0, angular velocity) values"
-            )
-        self._max_speed = float(table[:, 0].max())
-        self._max_angular_speed = float(table[:, 1].abs().max())
-        if self._max_speed <= 0 or self._max_angular_speed <= 0:
-            raise ValueError(
-                f"action_table with top speed {self._max_speed!r} and top angular velocity "
-                f"{self._max_angular_speed!r}: expected at least one row with speed > 0 and "
-                "one with angular velocity != 0"
-            )
+        table, self._max_speed, self._max_angular_speed = checked_action_table(action_table)
         travel_time = reach_margin * max_steps * dt
         if min_target_distance / self._max_speed > travel_time:
             raise ValueError(

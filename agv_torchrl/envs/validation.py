@@ -6,8 +6,11 @@ Each raises a ``ValueError`` that names the value and what is allowed.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
+
+from agv_torchrl.envs.dynamics import paper_action_table
 
 
 def check_int(name: str, value, minimum: int) -> None:
@@ -112,6 +115,49 @@ def check_world_memory(
             f"{n_agents} x {n_agents} AGV pairs per world), more than the "
             f"{free / 1e9:.1f} GB available: lower n_agents or num_envs"
         )
+
+
+def checked_action_table(
+    action_table: torch.Tensor | Sequence[Sequence[float]] | None,
+) -> tuple[torch.Tensor, float, float]:
+    """The ``[A, 2]`` float32 table (``None``: the paper's Table 1), its top speed and top
+    absolute angular velocity; a malformed table names the problem.
+
+    Examples:
+        >>> table, v, w = checked_action_table([[0.5, 0.0], [0.0, 1.0]])
+        >>> tuple(table.shape), v, w
+        ((2, 2), 0.5, 1.0)
+        >>> checked_action_table([[0.5, float("nan")]])
+        Traceback (most recent call last):
+        ...
+        ValueError: action_table row 0 = [0.5, nan]: expected finite (speed >= 0, angular velocity) values
+    """
+    table = (
+        paper_action_table()
+        if action_table is None
+        else torch.as_tensor(action_table, dtype=torch.float32)
+    )
+    if table.ndim != 2 or table.shape[-1] != 2 or table.shape[0] < 1:
+        raise ValueError(
+            f"action_table of shape {tuple(table.shape)}: expected [A, 2] rows of "
+            "(speed, angular velocity)"
+        )
+    bad = ~torch.isfinite(table).all(-1) | (table[:, 0] < 0)
+    if bad.any():
+        row = int(bad.nonzero()[0])
+        raise ValueError(
+            f"action_table row {row} = {table[row].tolist()}: expected finite "
+            "(speed >= 0, angular velocity) values"
+        )
+    max_speed = float(table[:, 0].max())
+    max_angular_speed = float(table[:, 1].abs().max())
+    if max_speed <= 0 or max_angular_speed <= 0:
+        raise ValueError(
+            f"action_table with top speed {max_speed!r} and top angular velocity "
+            f"{max_angular_speed!r}: expected at least one row with speed > 0 and "
+            "one with angular velocity != 0"
+        )
+    return table, max_speed, max_angular_speed
 
 
 def check_continuous_action(
