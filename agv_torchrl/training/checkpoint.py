@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 #: the counters of the run when ``last_buffer/`` was written (inside that folder)
 BUFFER_COUNTERS = "agv_counters.json"
+#: beside the checkpoints once the buffer was deleted on purpose (a resume then starts empty)
+BUFFER_REMOVED = "BUFFER_REMOVED"
 #: what every checkpoint holds (``Trainer.state_dict``)
 REQUIRED_KEYS = (
     "format_version",
@@ -58,13 +60,12 @@ class CheckpointError(ValueError):
     """
 
 
-#: config keys a resumed run may change: budget, logging, checkpoints, evaluation,
-#: device (none of them changes what the learner sees)
+#: config keys a resumed run may change: budget, logging, checkpoints, evaluation (none
+#: of them changes what the learner sees; the device does: its random generators differ)
 RESUMABLE_CHANGES = (
     "train.episodes",
     "train.progress",
     "resume",
-    "device",
     "logger.",
     "checkpoint.",
     "eval.",
@@ -77,10 +78,15 @@ def write_checkpoint(
     """Writes ``checkpoints/<name>.pt`` and refreshes ``last.pt`` (and ``last_buffer/``).
 
     Every file is written under a temporary name and renamed, so a crash
-    mid-write never leaves a truncated checkpoint. The buffer (large: a full
-    disk is likely to fail there) goes first, so a failure leaves the previous
-    ``last.pt`` and ``last_buffer/`` in place, still a pair. An empty buffer is
-    not written.
+    mid-write never leaves a truncated file. The order keeps a resumable pair
+    at every moment: the new buffer is written beside the old one
+    (``last_buffer.tmp``), then ``<name>.pt``; the old buffer is set aside
+    (``last_buffer.old``) and the new one takes its name; then ``last.pt`` is
+    replaced and the old buffer deleted. :func:`buffer_beside` picks, of
+    ``last_buffer/`` and ``last_buffer.old/``, the one that pairs with the
+    checkpoint being resumed. Without a buffer to write (``buffer=None`` or an
+    empty one) a stale ``last_buffer/`` is deleted before ``last.pt`` is
+    replaced, so that it never pairs with the wrong checkpoint.
 
     Examples:
         >>> import tempfile
@@ -93,10 +99,10 @@ def write_checkpoint(
     """
     directory = run.checkpoints
     directory.mkdir(parents=True, exist_ok=True)
-    tmp = directory / "last_buffer.tmp"
+    tmp, final, old = (directory / f"last_buffer{s}" for s in (".tmp", "", ".old"))
     shutil.rmtree(tmp, ignore_errors=True)
-    keep_buffer = buffer is not None and len(buffer) > 0
-    if keep_buffer:
+    with_buffer = buffer is not None and len(buffer) > 0
+    if with_buffer:
         try:
             buffer.dumps(tmp)
             manifest = buffer_manifest(tmp)
@@ -108,11 +114,16 @@ def write_checkpoint(
         state = {**state, "buffer_manifest": manifest}
     path = run.checkpoint(name)
     _atomic_save(state, path)
-    if keep_buffer:
-        final = directory / "last_buffer"
-        shutil.rmtree(final, ignore_errors=True)
+    if with_buffer:
+        shutil.rmtree(old, ignore_errors=True)
+        if final.is_dir():
+            final.rename(old)
         tmp.rename(final)
+    else:
+        shutil.rmtree(final, ignore_errors=True)
     _atomic_save(state, run.last_checkpoint)
+    shutil.rmtree(old, ignore_errors=True)
+    (directory / BUFFER_REMOVED).unlink(missing_ok=True)
     return path
 
 
@@ -174,6 +185,10 @@ def remove_buffer(run: RunDir) -> None:
     """Deletes ``last_buffer/`` (a finished run's checkpoints stay: a resume starts empty)."""
     buffer_dir = run.checkpoints / "last_buffer"
     if buffer_dir.is_dir():
+        (run.checkpoints / BUFFER_REMOVED).write_text(
+            "the replay buffer was deleted when the run ended (checkpoint.keep_buffer=false): "
+            "a resume starts with an empty buffer\n"
+        )
         shutil.rmtree(buffer_dir)
         log.info("removed the replay buffer %s (checkpoint.keep_buffer=true keeps it)", buffer_dir)
 
@@ -251,37 +266,58 @@ def _unreadable(path: Path, err: BaseException) -> CheckpointError:
     )
 
 
-def buffer_beside(state: dict) -> Path | None:
-    """The ``last_buffer/`` that belongs to a checkpoint read by :func:`read_checkpoint`.
-
-    ``None`` when there is none (``checkpoint.save_buffer=false``, or nothing
-    collected yet); a buffer written at another episode is refused, since only
-    the latest one is kept.
-    """
-    buffer_dir = state["path"].parent / "last_buffer"
-    if not buffer_dir.is_dir():
-        return None
+def _buffer_counters(buffer_dir: Path, state: dict) -> dict:
     counters_file = buffer_dir / BUFFER_COUNTERS
-    if counters_file.is_file():
-        try:
-            saved = json.loads(counters_file.read_text())
-            saved_episode = saved["episode"]
-        except (ValueError, KeyError, TypeError) as err:
-            raise CheckpointError(
-                f"{str(counters_file)!r} cannot be read ({type(err).__name__}: {err}): the "
-                f"buffer beside {str(state['path'])!r} is corrupt. Delete {str(buffer_dir)!r} "
-                "to resume with an empty buffer, or start a new run"
-            ) from None
-        if saved_episode != state["counters"]["episode"]:
-            raise CheckpointError(
-                f"{str(state['path'])!r} is from episode {state['counters']['episode']}, but "
-                f"the replay buffer beside it ({buffer_dir}) is from episode {saved_episode}: "
-                f"only the latest buffer is kept, so resume from "
-                f"{state['path'].parent / 'last.pt'} (or load this one's policy with "
-                "load_checkpoint)"
-            )
-    verify_buffer(state, buffer_dir)
-    return buffer_dir
+    try:
+        saved = json.loads(counters_file.read_text())
+        int(saved["episode"])
+        return saved
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise CheckpointError(
+            f"{str(counters_file)!r} cannot be read ({type(err).__name__}: {err}): the "
+            f"buffer beside {str(state['path'])!r} is corrupt. Delete {str(buffer_dir)!r} "
+            "to resume with an empty buffer, or start a new run"
+        ) from None
+
+
+def buffer_beside(state: dict) -> Path | None:
+    """The replay buffer that belongs to a checkpoint read by :func:`read_checkpoint`.
+
+    Of ``last_buffer/`` and ``last_buffer.old/`` (left by a crash while
+    :func:`write_checkpoint` swapped them), the one written with the same
+    counters (episode and updates), its checksums verified. ``None`` when the
+    checkpoint was written without one (``checkpoint.save_buffer=false``,
+    nothing collected yet, or removed at the end of the run). A buffer of
+    another moment is refused, since only the latest is kept; so is a missing
+    buffer that the checkpoint was written with.
+    """
+    directory = state["path"].parent
+    found = [d for d in (directory / "last_buffer", directory / "last_buffer.old") if d.is_dir()]
+    mine = {k: state["counters"].get(k) for k in ("episode", "updates")}
+    for buffer_dir in found:
+        saved = _buffer_counters(buffer_dir, state)
+        if {k: saved.get(k, mine[k]) for k in mine} == mine:
+            verify_buffer(state, buffer_dir)
+            return buffer_dir
+    if found:
+        saved = _buffer_counters(found[0], state)
+        later = sorted(directory.glob(f"*_{saved['episode']}.pt")) + sorted(
+            p for p in directory.glob("interrupted.pt")
+        )
+        hint = f"resume from {', '.join(str(p) for p in later)}" if later else "start a new run"
+        raise CheckpointError(
+            f"{str(state['path'])!r} is from episode {mine['episode']}, but the replay buffer "
+            f"beside it ({found[0]}) is from episode {saved['episode']} (updates "
+            f"{mine['updates']} and {saved.get('updates')}): only the latest buffer is kept, "
+            f"so {hint} (or load this one's policy with load_checkpoint)"
+        )
+    if "buffer_manifest" in state and not (directory / BUFFER_REMOVED).exists():
+        raise CheckpointError(
+            f"the replay buffer written with {str(state['path'])!r} is missing (no "
+            f"{directory / 'last_buffer'}): the run cannot resume exactly. To resume with an "
+            f"empty buffer anyway, create the file {directory / BUFFER_REMOVED}"
+        )
+    return None
 
 
 def _flatten(tree: dict, prefix: str = "") -> dict:

@@ -32,6 +32,9 @@ except ImportError:  # not POSIX: runs are not locked
 
 log = logging.getLogger(__name__)
 
+#: run directories this process holds the lock of, with how many holders
+_HELD: dict[str, int] = {}
+
 #: files whose presence means a directory already holds a run
 RUN_FILES = ("metrics.csv", "eval.json", "checkpoints")
 
@@ -169,18 +172,26 @@ class RunDir:
         An advisory ``flock`` on ``.agv_lock``: the system releases it when the
         process ends, however it ends (a ``kill -9`` leaves no stale lock).
 
+        Within one process the lock is re-entrant (a second ``Trainer`` on the
+        same directory in the same program is that program's business).
+
         Examples:
             >>> import tempfile
             >>> run = RunDir(tempfile.mkdtemp())
             >>> with run.lock():
-            ...     with run.lock():
-            ...         pass
-            Traceback (most recent call last):
-            ...
-            agv_torchrl.training.run_dir.RunDirectoryError: ...is in use by process ...
+            ...     with run.lock():  # the same process
+            ...         int(run.lock_file.read_text()) == os.getpid()
+            True
         """
-        if fcntl is None:
-            yield
+        key = str(self.root.resolve())
+        if fcntl is None or key in _HELD:
+            _HELD[key] = _HELD.get(key, 0) + 1
+            try:
+                yield
+            finally:
+                _HELD[key] -= 1
+                if not _HELD[key]:
+                    del _HELD[key]
             return
         self.root.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.lock_file, os.O_RDWR | os.O_CREAT, 0o644)
@@ -196,9 +207,11 @@ class RunDir:
                 ) from None
             os.ftruncate(fd, 0)
             os.pwrite(fd, str(os.getpid()).encode(), 0)
+            _HELD[key] = 1
             try:
                 yield
             finally:
+                del _HELD[key]
                 fcntl.flock(fd, fcntl.LOCK_UN)
         finally:
             os.close(fd)
@@ -243,11 +256,20 @@ class RunDir:
                 len(rows) - len(kept),
                 after_episode,
             )
-            with self.metrics.open("w", newline="") as f:
+            tmp = self.metrics.with_suffix(".csv.tmp")
+            with tmp.open("w", newline="") as f:
                 writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS)
                 writer.writeheader()
                 writer.writerows({k: r.get(k, "") for k in METRIC_COLUMNS} for r in kept)
+            os.replace(tmp, self.metrics)  # a crash keeps the old file whole
         return len(rows) - len(kept)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Writes ``text`` to a temporary name beside ``path`` and renames it over ``path``."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def run_dir_of(checkpoint: str | Path) -> Path:

@@ -15,7 +15,7 @@ import logging
 import signal
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -44,7 +44,7 @@ from agv_torchrl.training.checkpoint import (
 )
 from agv_torchrl.training.curves import plot_training_curves
 from agv_torchrl.training.evaluation import evaluate_checkpoint, evaluate_policy
-from agv_torchrl.training.run_dir import RunDir
+from agv_torchrl.training.run_dir import RunDir, write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -163,12 +163,21 @@ class Trainer:
         self.cfg = cfg
         self.run = RunDir(run_dir)
         self.run.check_fresh(cfg.resume)
-        with self.run.lock():  # refuse early if another process is running here
-            pass
+        # held from here to the end of train(): another process is refused meanwhile
+        self._lock = ExitStack()
+        self._lock.enter_context(self.run.lock())
+        try:
+            self._setup(cfg, env_factory)
+        except BaseException:
+            self._lock.close()
+            raise
+
+    def _setup(self, cfg: Config, env_factory: Callable[..., AGVEnv] | None) -> None:
         self.counters = Counters()
         #: wall seconds spent collecting, sampling, learning (priority updates included)
         #: and evaluating; written to ``timings.json`` at the end
         self.timings: dict[str, float] = {}
+        self._on_cuda = str(cfg.device).startswith("cuda")
         self._stop_signal: int | None = None
         self._hurry = False  # a second signal: nothing after the checkpoint
         #: the batch whose updates are under way: its metrics row and losses so far
@@ -260,6 +269,8 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "env_rng": self.env.rng.get_state(),
             "buffer_rng": self.buffer_rng.get_state(),
+            # the Gumbel noise of exploration and of the actor loss, on a GPU
+            "cuda_rng": torch.cuda.get_rng_state_all() if self._on_cuda else None,
             "open_batch": self._open_batch,
         }
 
@@ -278,6 +289,8 @@ class Trainer:
         self.buffer_rng.set_state(state["buffer_rng"])
         self.env.rng.set_state(state["env_rng"])
         torch.set_rng_state(state["torch_rng"])
+        if self._on_cuda and state.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
 
     def _resume(self, path: str | Path) -> None:
         state = read_checkpoint(path)
@@ -417,11 +430,23 @@ class Trainer:
         The run directory is locked while it runs: a second process that tries
         to train in it is refused.
         """
-        with self.run.lock():
-            if self._resumed_from is not None:  # rows logged after the checkpoint are redone
-                self.run.truncate_metrics(after_episode=self.counters.episode)
-                self._resumed_from = None
-            return self._train()
+        try:
+            with self.run.lock():
+                if self._resumed_from is not None:  # rows logged after the checkpoint are redone
+                    self.run.truncate_metrics(after_episode=self.counters.episode)
+                    self._resumed_from = None
+                return self._train()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Releases the run directory (``train`` does it when it ends)."""
+        self._lock.close()
+
+    def __del__(self) -> None:
+        lock = getattr(self, "_lock", None)
+        if lock is not None:
+            lock.close()
 
     def _train(self) -> dict:
         from tqdm.auto import tqdm
@@ -453,6 +478,8 @@ class Trainer:
         )
         row: dict = {}
         start, start_frames = time.perf_counter(), self.counters.frames
+        if self._open_batch is not None:  # its frames were collected before the interruption
+            start_frames = self._open_batch["row"]["frames"] - self.frames_per_batch
         batches = iter(self.collector)
         try:
             while True:
@@ -508,7 +535,7 @@ class Trainer:
                 signal.signal(s, handler)
         self.timings["total"] = time.perf_counter() - start
         if not self._hurry:
-            self.run.timings.write_text(json.dumps(self.timings, indent=2))
+            write_text_atomic(self.run.timings, json.dumps(self.timings, indent=2))
             self._finish()
         if self._stop_signal is not None:
             # checkpointed: now let the signal do what it would have done (stop a sweep too)
@@ -525,7 +552,8 @@ class Trainer:
         (``eval.json``), and the replay buffer goes unless ``checkpoint.keep_buffer``."""
         if self.run.metrics.exists():
             plot_training_curves(self.run.metrics, self.run.curves)
-        if self._stop_signal is not None:  # interrupted: keep everything a resume needs
+        done = self._open_batch is None and self.counters.episode >= self.cfg.train.episodes
+        if self._stop_signal is not None and not done:  # interrupted: keep what a resume needs
             return
         last = self.run.last_checkpoint
         if self.cfg.eval.final_episodes and last.exists():
@@ -536,5 +564,5 @@ class Trainer:
                 gif_episodes=3,
                 out_dir=self.run.root,
             )
-        if not self.cfg.checkpoint.keep_buffer and self.counters.episode >= self.cfg.train.episodes:
+        if not self.cfg.checkpoint.keep_buffer:
             remove_buffer(self.run)

@@ -2,6 +2,7 @@ import csv
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -14,7 +15,6 @@ import torch
 from agv_torchrl.training import (
     METRIC_COLUMNS,
     CheckpointError,
-    RunDir,
     RunDirectoryError,
     Trainer,
     load_checkpoint,
@@ -170,22 +170,30 @@ class TestRunDirectory:
             holder.wait()
         assert Trainer(tiny_config(), tmp_path).counters.episode == 0
 
-    def test_the_lock_is_held_while_training(self, tiny_config, tmp_path):
+    def test_the_lock_is_held_from_setup_to_the_end_of_training(self, tiny_config, tmp_path):
+        import fcntl
+
+        def held() -> bool:  # as another process sees it: a lock of its own on the file
+            with open(tmp_path / ".agv_lock") as f:
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    return True
+                fcntl.flock(f, fcntl.LOCK_UN)
+                return False
+
         trainer = Trainer(tiny_config(), tmp_path)
+        assert held()  # already while resuming or loading, before train()
         seen = []
-        original = trainer._ingest
+        ingest = trainer._ingest
 
         def probe(data):
-            try:
-                with RunDir(tmp_path).lock():
-                    seen.append("free")
-            except RunDirectoryError:
-                seen.append("held")
-            return original(data)
+            seen.append(held())
+            return ingest(data)
 
         trainer._ingest = probe
         trainer.train()
-        assert seen == ["held", "held"]
+        assert seen == [True, True] and not held()
 
 
 def _corrupt(path: Path, how: str) -> None:
@@ -305,3 +313,54 @@ class TestSmallRunDirectories:
         cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
         resumed = Trainer(cfg, tmp_path)
         assert len(resumed.buffer) == len(trainer.buffer) > 0
+
+
+class TestCrashWindows:
+    def test_a_crash_between_the_buffer_swap_and_last_pt_keeps_a_pair(
+        self, tiny_config, tmp_path, monkeypatch
+    ):
+        import agv_torchrl.training.checkpoint as checkpoint
+
+        trainer = Trainer(tiny_config(eval={"final_episodes": 0}), tmp_path)
+        trainer.train()
+        real = checkpoint._atomic_save
+
+        def killed_before_last(obj, path):
+            if path.name == "last.pt":
+                raise OSError("killed")
+            real(obj, path)
+
+        monkeypatch.setattr(checkpoint, "_atomic_save", killed_before_last)
+        trainer.counters.episode = 12
+        with pytest.raises(OSError, match="killed"):
+            trainer.save("episode_12")
+        monkeypatch.undo()
+        ckpt = tmp_path / "checkpoints"
+        assert (ckpt / "last_buffer.old").is_dir() and (ckpt / "episode_12.pt").is_file()
+        for name, episode in (("last.pt", 8), ("episode_12.pt", 12)):  # each finds its buffer
+            cfg = tiny_config(train={"episodes": 16}, eval={"final_episodes": 0})
+            cfg.resume = str(ckpt / name)
+            resumed = Trainer(cfg, tmp_path)
+            assert resumed.counters.episode == episode and len(resumed.buffer) > 0
+
+    def test_a_missing_buffer_is_refused_unless_removed_on_purpose(self, tiny_config, tmp_path):
+        Trainer(tiny_config(eval={"final_episodes": 0}), tmp_path).train()
+        ckpt = tmp_path / "checkpoints"
+        shutil.rmtree(ckpt / "last_buffer")
+        cfg = tiny_config(train={"episodes": 16})
+        cfg.resume = str(ckpt / "last.pt")
+        with pytest.raises(CheckpointError, match="is missing"):
+            Trainer(cfg, tmp_path)
+        (ckpt / "BUFFER_REMOVED").touch()
+        assert len(Trainer(cfg, tmp_path).buffer) == 0
+
+    def test_a_checkpoint_without_a_buffer_drops_a_stale_one(self, tiny_config, tmp_path):
+        Trainer(tiny_config(eval={"final_episodes": 0}), tmp_path).train()
+        cfg = tiny_config(train={"episodes": 12}, eval={"final_episodes": 0})
+        cfg.checkpoint.save_buffer = False
+        cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
+        Trainer(cfg, tmp_path).train()  # its checkpoints carry no buffer
+        assert not (tmp_path / "checkpoints" / "last_buffer").exists()
+        cfg = tiny_config(train={"episodes": 16}, eval={"final_episodes": 0})
+        cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
+        assert Trainer(cfg, tmp_path).counters.episode == 12  # not refused as stale

@@ -169,3 +169,20 @@ class TestDeterminism:
         cfg.seed = 1
         Trainer(cfg, tmp_path / "c").train()
         assert rows(tmp_path / "c") != rows(tmp_path / "a")
+
+
+class TestSignalInTheLastBatch:
+    def test_a_finished_run_still_gets_its_final_evaluation(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(checkpoint={"keep_buffer": False}), tmp_path)
+        evaluate = trainer.evaluate
+
+        def signalled_evaluate():
+            if trainer.counters.episode == 8:  # the last batch
+                os.kill(os.getpid(), signal.SIGINT)
+            return evaluate()
+
+        trainer.evaluate = signalled_evaluate
+        with pytest.raises(KeyboardInterrupt):
+            trainer.train()
+        assert (tmp_path / "eval.json").is_file()  # the run is complete, so it is evaluated
+        assert not (tmp_path / "checkpoints" / "last_buffer").exists()
