@@ -32,8 +32,8 @@ except ImportError:  # not POSIX: runs are not locked
 
 log = logging.getLogger(__name__)
 
-#: run directories this process holds the lock of, with how many holders
-_HELD: dict[str, int] = {}
+#: run directories this process holds the lock of: [locked file descriptor, holders]
+_HELD: dict[str, list] = {}
 
 #: files whose presence means a directory already holds a run
 RUN_FILES = ("metrics.csv", "eval.json", "checkpoints")
@@ -184,37 +184,38 @@ class RunDir:
             True
         """
         key = str(self.root.resolve())
-        if fcntl is None or key in _HELD:
-            _HELD[key] = _HELD.get(key, 0) + 1
-            try:
-                yield
-            finally:
-                _HELD[key] -= 1
-                if not _HELD[key]:
-                    del _HELD[key]
-            return
+        if key not in _HELD:
+            _HELD[key] = [self._acquire(), 0]
+        _HELD[key][1] += 1
+        try:
+            yield
+        finally:
+            _HELD[key][1] -= 1
+            if not _HELD[key][1]:  # the last holder in this process: release it
+                fd, _ = _HELD.pop(key)
+                if fd is not None:
+                    fcntl.flock(fd, fcntl.LOCK_UN)
+                    os.close(fd)
+
+    def _acquire(self) -> int | None:
+        """The file descriptor of ``.agv_lock``, locked (``None`` where there is no flock)."""
+        if fcntl is None:
+            return None
         self.root.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.lock_file, os.O_RDWR | os.O_CREAT, 0o644)
         try:
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
-                raise RunDirectoryError(
-                    f"run directory {str(self.root)!r} is in use by process {holder} (another "
-                    "agv-train in the same directory): wait for it to end, or give this run "
-                    "its own directory (hydra.run.dir=...)"
-                ) from None
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, str(os.getpid()).encode(), 0)
-            _HELD[key] = 1
-            try:
-                yield
-            finally:
-                del _HELD[key]
-                fcntl.flock(fd, fcntl.LOCK_UN)
-        finally:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
             os.close(fd)
+            raise RunDirectoryError(
+                f"run directory {str(self.root)!r} is in use by process {holder} (another "
+                "agv-train in the same directory): wait for it to end, or give this run "
+                "its own directory (hydra.run.dir=...)"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        return fd
 
     def checkpoint(self, name: str) -> Path:
         """``checkpoints/<name>.pt``."""
