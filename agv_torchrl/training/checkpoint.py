@@ -183,12 +183,13 @@ def verify_buffer(state: dict, directory: Path) -> None:
 
 def remove_buffer(run: RunDir) -> None:
     """Deletes ``last_buffer/`` (a finished run's checkpoints stay: a resume starts empty)."""
+    run.checkpoints.mkdir(parents=True, exist_ok=True)
+    (run.checkpoints / BUFFER_REMOVED).write_text(
+        "the replay buffer was deleted when the run ended (checkpoint.keep_buffer=false): "
+        "a resume starts with an empty buffer\n"
+    )
     buffer_dir = run.checkpoints / "last_buffer"
     if buffer_dir.is_dir():
-        (run.checkpoints / BUFFER_REMOVED).write_text(
-            "the replay buffer was deleted when the run ended (checkpoint.keep_buffer=false): "
-            "a resume starts with an empty buffer\n"
-        )
         shutil.rmtree(buffer_dir)
         log.info("removed the replay buffer %s (checkpoint.keep_buffer=true keeps it)", buffer_dir)
 

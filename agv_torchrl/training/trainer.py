@@ -310,9 +310,9 @@ class Trainer:
         self.load_state_dict(state)
         self._resumed_from = state["path"]
 
-    def save(self, name: str) -> Path:
+    def save(self, name: str, *, with_buffer: bool = True) -> Path:
         """Writes ``checkpoints/<name>.pt`` and ``checkpoints/last.pt`` (with the buffer)."""
-        buffer = self.buffer if self.cfg.checkpoint.save_buffer else None
+        buffer = self.buffer if self.cfg.checkpoint.save_buffer and with_buffer else None
         return write_checkpoint(self.state_dict(), self.run, name, buffer=buffer)
 
     # -------------------------------------------------------------- the loop
@@ -521,7 +521,9 @@ class Trainer:
                     col=f"{row['collision_rate']:.3f}",
                 )
                 if last or self._crossed(cfg.checkpoint.interval, before):
-                    self.save(f"episode_{self.counters.episode}")
+                    # the last checkpoint of a run whose buffer goes at the end: no buffer
+                    ending = last and not cfg.checkpoint.keep_buffer
+                    self.save(f"episode_{self.counters.episode}", with_buffer=not ending)
                 if self._stop_signal is not None:
                     log.warning("signal %s: checkpointing and stopping", self._stop_signal)
                     self.save("interrupted")

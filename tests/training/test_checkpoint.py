@@ -287,7 +287,10 @@ class TestSmallRunDirectories:
         cfg = tiny_config(checkpoint={"keep_buffer": False})
         Trainer(cfg, tmp_path).train()
         assert not (tmp_path / "checkpoints" / "last_buffer").exists()
-        assert (tmp_path / "checkpoints" / "last.pt").is_file()
+        assert (tmp_path / "checkpoints" / "BUFFER_REMOVED").is_file()
+        # the last checkpoint was written without the buffer it would delete at once
+        last = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
+        assert "buffer_manifest" not in last
         size = sum(p.stat().st_size for p in tmp_path.rglob("*") if p.is_file())
         assert size < 50e6
         # extending it resumes with an empty buffer (a warning says so)
