@@ -57,32 +57,35 @@ class TestCommandLine:
         assert [p.parent.name for p in runs] == ["ddpg", "maddpg"]
 
 
+def _signal_a_long_run(tmp_path, signum):
+    """Starts a 4000-episode run, sends ``signum`` once it has logged a row; (args, stderr)."""
+    args = [a for a in TINY if not a.startswith("train.episodes")]
+    args += ["train.episodes=4000", f"hydra.run.dir={tmp_path}/run"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agv_torchrl.train", *args],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    metrics = tmp_path / "run" / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (
+        metrics.exists() and len(metrics.read_text().splitlines()) > 1
+    ):
+        time.sleep(0.2)
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    # checkpointed first, then terminated by the signal as usual (a sweep stops too)
+    assert proc.returncode == -signum, err[-2000:]
+    return args
+
+
 class TestSignals:
     def test_sigterm_checkpoints_and_stops(self, tmp_path):
-
-        args = [a for a in TINY if not a.startswith("train.episodes")] + [
-            "train.episodes=4000",
-            f"hydra.run.dir={tmp_path}/run",
-        ]
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "agv_torchrl.train", *args],
-            cwd=tmp_path,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        metrics = tmp_path / "run" / "metrics.csv"
-        deadline = time.time() + 120
-        while time.time() < deadline and not (
-            metrics.exists() and len(metrics.read_text().splitlines()) > 1
-        ):
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=120)
-        # checkpointed first, then terminated by the signal as usual (a sweep stops too)
-        assert proc.returncode == -signal.SIGTERM, err[-2000:]
         import torch
 
+        args = _signal_a_long_run(tmp_path, signal.SIGTERM)
         state = torch.load(tmp_path / "run" / "checkpoints" / "interrupted.pt", weights_only=False)
         assert 0 < state["counters"]["episode"] < 4000
         assert (tmp_path / "run" / "checkpoints" / "last_buffer").is_dir()
@@ -105,27 +108,8 @@ class TestSignals:
         wrong_seed = _run([*args, "seed=5", f"resume={tmp_path}/run/checkpoints/last.pt"], tmp_path)
         assert wrong_seed.returncode != 0 and "seed=0 (now 5)" in wrong_seed.stderr
 
-
-class TestClusterSignal:
     def test_sigusr2_before_a_slurm_time_limit_checkpoints_too(self, tmp_path):
-        args = [a for a in TINY if not a.startswith("train.episodes")]
-        args += ["train.episodes=4000", f"hydra.run.dir={tmp_path}/run"]
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "agv_torchrl.train", *args],
-            cwd=tmp_path,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        metrics = tmp_path / "run" / "metrics.csv"
-        deadline = time.time() + 120
-        while time.time() < deadline and not (
-            metrics.exists() and len(metrics.read_text().splitlines()) > 1
-        ):
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGUSR2)
-        _, err = proc.communicate(timeout=120)
-        assert proc.returncode == -signal.SIGUSR2, err[-2000:]
+        _signal_a_long_run(tmp_path, signal.SIGUSR2)
         assert (tmp_path / "run" / "checkpoints" / "interrupted.pt").is_file()
 
 

@@ -6,24 +6,7 @@ from hypothesis import strategies as st
 
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.dynamics import unicycle_step
-from agv_torchrl.envs.shield import safe_action_mask
-
-
-def _mask(env: AGVEnv) -> torch.Tensor:
-    w = env._world
-    return safe_action_mask(
-        position=w.pos,
-        heading=w.heading,
-        speed=w.speed,
-        parked=w.reached,
-        obstacles=w.obstacles,
-        obstacle_velocity=w.obstacle_vel,
-        n_static=env.n_obstacles,
-        action_table=env.action_table,
-        dt=env.dt,
-        collision_distance=env.collision_distance,
-        agent_collision_distance=env.agent_collision_distance,
-    )
+from agv_torchrl.envs.shield import safe_action_mask, safe_action_mask_of
 
 
 class TestSafeActionMask:
@@ -35,7 +18,7 @@ class TestSafeActionMask:
         for _ in range(steps):  # random worlds, mid-episode too
             env.step(env.rand_action())
         w = env._world
-        mask = _mask(env)
+        mask = safe_action_mask_of(env)
         assert mask.any(-1).all()  # never every action forbidden
         table = env.action_table
         nxt, _ = unicycle_step(
@@ -93,7 +76,7 @@ class TestSafeActionMask:
         env = AGVEnv(num_envs=4, n_agents=2, seed=0)
         env.reset()
         env._world.reached = torch.ones(4, 2, dtype=torch.bool)
-        assert _mask(env).all()
+        assert safe_action_mask_of(env).all()
 
 
 class TestPublishedMask:

@@ -20,6 +20,12 @@ ALGOS = {
 BUFFERS = {"ddpg": "uniform", "ddpg_per": "rank", "maddpg": "uniform", "maddpg_per": "rank"}
 
 
+def _rows(run):
+    """metrics.csv without the wall-clock fps column."""
+    with (run / "metrics.csv").open() as f:
+        return [{k: v for k, v in r.items() if k != "fps"} for r in csv.DictReader(f)]
+
+
 def _params(trainer):
     return {k: v.detach().clone() for k, v in trainer.loss.state_dict().items()}
 
@@ -128,11 +134,7 @@ class TestPromptStop:
         a, b = _params(full), _params(resumed)
         assert all(torch.equal(a[k], b[k]) for k in a)
 
-        def rows(run):
-            with (run / "metrics.csv").open() as f:
-                return [{k: v for k, v in r.items() if k != "fps"} for r in csv.DictReader(f)]
-
-        assert rows(tmp_path / "stopped") == rows(tmp_path / "full")
+        assert _rows(tmp_path / "stopped") == _rows(tmp_path / "full")
 
 
 class TestMemory:
@@ -158,17 +160,13 @@ class TestMemory:
 
 class TestDeterminism:
     def test_the_same_seed_gives_the_same_metrics(self, tiny_config, tmp_path):
-        def rows(run):
-            with (run / "metrics.csv").open() as f:
-                return [{k: v for k, v in r.items() if k != "fps"} for r in csv.DictReader(f)]
-
         cfg = tiny_config(eval={"final_episodes": 0})
         for name in ("a", "b"):
             Trainer(cfg, tmp_path / name).train()
-        assert rows(tmp_path / "a") == rows(tmp_path / "b")
+        assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
         cfg.seed = 1
         Trainer(cfg, tmp_path / "c").train()
-        assert rows(tmp_path / "c") != rows(tmp_path / "a")
+        assert _rows(tmp_path / "c") != _rows(tmp_path / "a")
 
 
 class TestSignalInTheLastBatch:
