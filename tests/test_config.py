@@ -80,6 +80,7 @@ class TestValidation:
             ("algo.lr_actor=-1", "algo.lr_actor=-1"),
             ("buffer.offset=2", "buffer.offset=2"),
             ("env.kinematics=tank", "env.kinematics='tank'"),
+            ("env.collision_response=halt", "env.collision_response='halt'.*'stop', 'terminate'"),
             ("train.episodes=101", "train.episodes=101"),
             ("buffer=proportional", "agent0"),
             ("logger.backend=mlflow", "logger.backend='mlflow'"),

@@ -2,7 +2,7 @@
 
 from typing import Any
 
-from agv_torchrl.envs.agv_env import INFO_KEYS, AGVEnv
+from agv_torchrl.envs.agv_env import COLLISION_RESPONSES, INFO_KEYS, AGVEnv
 from agv_torchrl.envs.dynamics import PAPER_ACTION_TABLE, paper_action_table
 from agv_torchrl.envs.rewards import RewardWeights
 
@@ -21,6 +21,7 @@ def parallel_env(render_mode: str | None = None, **kwargs: Any):
 
 __all__ = [
     "AGVEnv",
+    "COLLISION_RESPONSES",
     "INFO_KEYS",
     "PAPER_ACTION_TABLE",
     "RewardWeights",

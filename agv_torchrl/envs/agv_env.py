@@ -32,6 +32,9 @@ from agv_torchrl.envs.validation import (
 from agv_torchrl.envs.vmas_compat import VmasCompatMixin
 from agv_torchrl.envs.world import World
 
+#: what a collision does to the AGV (``AGVEnv(collision_response=...)``)
+COLLISION_RESPONSES = ("none", "stop", "terminate")
+
 
 class AGVEnv(VmasCompatMixin, EnvBase):
     """Multi-AGV path planning: each AGV drives to its own target among obstacles.
@@ -68,7 +71,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
     :mod:`agv_torchrl.envs.scenario`.
 
     **Episode end.** ``terminated`` when every AGV has reached its target,
-    ``truncated`` after ``max_steps`` steps. Collisions do not end an episode.
+    ``truncated`` after ``max_steps`` steps. What a collision does is
+    ``collision_response``: nothing (``"none"``, the paper), the AGV halts for the
+    rest of the episode (``"stop"``), or the AGV's own episode ends (``"terminate"``);
+    ``docs/envs/agv.md`` has the rules.
 
     Ground truth is written at every step under ``("agents", "info", key)`` for
     ``key`` in :data:`INFO_KEYS`, all ``float32`` as in VMAS (flags 1.0 / 0.0, counts
@@ -113,6 +119,14 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         pre_arrival_radius: distance at which the distance penalty saturates (Eq. 9).
         progress_weight: weight of the progress term (a departure from the paper).
         collision_penalty: penalty per step in collision (Eq. 11).
+        collision_response: what a collision does to the AGV, one of
+            :data:`COLLISION_RESPONSES`: ``"none"`` (it drives on; the paper),
+            ``"stop"`` (it halts where it is for the rest of the episode, an obstacle
+            to the others, and keeps its per-step distance penalty) or
+            ``"terminate"`` (it halts and its own episode ends: no further reward,
+            and ``("agents", "info", "stopped")`` marks it as the per-AGV end). With
+            either of the last two a halted AGV's collision counts once, and its
+            observation ends with a ``stopped`` flag.
         proximity_weight: weight of the pre-collision penalty (Eq. 12).
         pre_collision_radius: distance under which the pre-collision penalty
             applies (Eq. 12; see :class:`~agv_torchrl.envs.rewards.RewardWeights`).
@@ -175,6 +189,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         pre_arrival_radius: float = 2.0,
         progress_weight: float = 10.0,
         collision_penalty: float = 10.0,
+        collision_response: str = "none",
         proximity_weight: float = 1.0,
         pre_collision_radius: float = 0.15,
         terminate_on_completion: bool = True,
@@ -191,6 +206,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         check_int("max_steps", max_steps, 1)
         if kinematics not in KINEMATICS:
             raise ValueError(f"kinematics={kinematics!r}: expected one of {KINEMATICS}")
+        if collision_response not in COLLISION_RESPONSES:
+            raise ValueError(
+                f"collision_response={collision_response!r}: expected one of {COLLISION_RESPONSES}"
+            )
         if continuous_actions and categorical_actions:
             raise ValueError(
                 "continuous_actions=True and categorical_actions=True: choose at most one"
@@ -277,6 +296,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             )
         self.action_mask = action_mask
         self.terminate_on_completion = terminate_on_completion
+        self.collision_response = collision_response
         self._spawn = dict(
             arena_size=self.arena_size,
             min_target_distance=float(min_target_distance),
@@ -313,7 +333,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
     @property
     def obs_dim(self) -> int:
         """Size of one AGV's observation vector."""
-        return self.observation_layout()["parked"].stop
+        return list(self.observation_layout().values())[-1].stop
 
     @property
     def render_options(self) -> dict[str, float | int]:
@@ -350,6 +370,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             "agents": 3 * (self.n_agents - 1),
             "parked": 1,
         }
+        if self.collision_response != "none":
+            sizes["stopped"] = 1
         layout, start = {}, 0
         for name, size in sizes.items():
             layout[name] = slice(start, start + size)
@@ -409,6 +431,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             target=z(B, n, 2),
             reached=z(B, n, dtype=torch.bool),
             collided=z(B, n, dtype=torch.bool),
+            stopped=z(B, n, dtype=torch.bool),
             obstacles=z(B, M, 2),
             obstacle_vel=z(B, M, 2),
             dt=self._dt,
@@ -507,9 +530,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
     # ------------------------------------------------------------------- step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         w = self._world
-        parked = w.reached
+        parked, stopped = w.reached, w.stopped
+        halted = parked | stopped if self.collision_response != "none" else parked
         command = self._decode(tensordict.get(("agents", "action")))
-        speed, omega = command.masked_fill(parked.unsqueeze(-1), 0.0).unbind(-1)
+        speed, omega = command.masked_fill(halted.unsqueeze(-1), 0.0).unbind(-1)
         if self.kinematics == "unicycle":
             w.pos, w.heading = unicycle_step(w.pos, w.heading, speed, omega, self.dt)
         else:
@@ -536,11 +560,16 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             nearest_body = gaps.amin(-1)
         else:  # nothing to collide with: one AGV and no obstacles
             w.collided, nearest_body = self._no_collision, self._no_body
+        if self.collision_response != "none":
+            # a halted AGV's collision counts once; an arrival wins over a collision
+            w.collided = w.collided & ~stopped
+            w.stopped = stopped | (w.collided & ~w.reached)
         reward = agv_reward(
             distance=distance,
             previous_distance=w.distance,
             arrived=arrived,
-            parked=parked,
+            # a terminated AGV gets no further reward; a stopped one keeps its penalties
+            parked=parked | stopped if self.collision_response == "terminate" else parked,
             collided=w.collided,
             nearest_body=nearest_body,
             collision_distance=min(self.collision_distance, self.agent_collision_distance),
@@ -549,7 +578,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         w.ep_steps = w.ep_steps + 1
         w.ep_collisions = w.ep_collisions + w.collided
         w.ep_reward = w.ep_reward + reward
-        terminated = w.reached.all(dim=-1, keepdim=True)
+        ended = w.reached | w.stopped if self.collision_response == "terminate" else w.reached
+        terminated = ended.all(dim=-1, keepdim=True)
         if not self.terminate_on_completion:
             terminated = torch.zeros_like(terminated)
         return self._observe(rel, dist, reward=reward, terminated=terminated)
@@ -622,7 +652,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         local = seen_rel * unit.conj().unsqueeze(-1)
         bodies = torch.stack((local.real, local.imag, seen_dist), -1).flatten(2)
         parked = w.reached.unsqueeze(-1).to(w.pos.dtype)
-        observation = torch.cat((*own, bodies, parked), -1)
+        flags = [parked]
+        if self.collision_response != "none":
+            flags.append(w.stopped.unsqueeze(-1).to(parked.dtype))
+        observation = torch.cat((*own, bodies, *flags), -1)
         w.distance = dist[..., 0]
 
         # the state tensors go out as they are (see World); the tensordicts are
@@ -637,6 +670,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 "distance_to_target": w.distance,
                 "collided": w.collided.to(parked.dtype),  # flags as 1.0 / 0.0 (see info.py)
                 "reached": parked.squeeze(-1),
+                "stopped": w.stopped.to(parked.dtype),
                 "episode_collisions": w.ep_collisions,
                 "episode_reward": w.ep_reward,
                 "episode_steps": w.ep_steps,

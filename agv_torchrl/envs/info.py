@@ -3,7 +3,8 @@
 Every entry is floating point, as VMAS writes its infos (TorchRL's ``VmasEnv``
 casts them to ``float32``), so that code written for VMAS, such as the logging of
 TorchRL's multi-agent examples (``value.mean()`` over every info entry), runs
-unchanged. The flags ``collided`` and ``reached`` are ``1.0`` / ``0.0``; the
+unchanged. The flags ``collided``, ``reached`` and ``stopped`` (halted by a
+collision: ``AGVEnv(collision_response="stop" | "terminate")``) are ``1.0`` / ``0.0``; the
 counters ``episode_collisions`` and ``episode_steps`` are whole numbers, exact in
 ``float32`` up to ``2**24``. The Gymnasium and PettingZoo faces hand the same
 values out as NumPy arrays of their natural dtypes (:func:`info_to_numpy`).
@@ -24,13 +25,14 @@ INFO_KEYS = (
     "distance_to_target",
     "collided",
     "reached",
+    "stopped",
     "episode_collisions",
     "episode_reward",
     "episode_steps",
 )
 
 #: flags: ``1.0`` (true) or ``0.0`` (false) in the env, ``bool`` in the NumPy faces
-FLAG_KEYS = ("collided", "reached")
+FLAG_KEYS = ("collided", "reached", "stopped")
 #: counters: whole numbers in the env, ``int64`` in the NumPy faces
 COUNT_KEYS = ("episode_collisions", "episode_steps")
 
@@ -60,6 +62,7 @@ def info_spec(num_envs: int, n_agents: int, device: torch.device) -> Composite:
         distance_to_target=Unbounded((B, n), device=dev),
         collided=flag,
         reached=flag.clone(),
+        stopped=flag.clone(),
         episode_collisions=Unbounded((B, n), device=dev),
         episode_reward=Unbounded((B, n), device=dev),
         episode_steps=Unbounded((B, n), device=dev),

@@ -22,6 +22,7 @@ class World:
         "steering",
         "reached",
         "collided",
+        "stopped",
         "ep_steps",
         "ep_collisions",
         "ep_reward",
@@ -34,6 +35,7 @@ class World:
     target: torch.Tensor  # [B, n, 2]
     reached: torch.Tensor  # [B, n] bool: parked at its target (1.0 / 0.0 in the infos)
     collided: torch.Tensor  # [B, n] bool, at the last step (1.0 / 0.0 in the infos)
+    stopped: torch.Tensor  # [B, n] bool: halted by a collision ("stop" / "terminate")
     obstacles: torch.Tensor  # [B, M, 2], static then moving
     obstacle_vel: torch.Tensor  # [B, M, 2]
     ep_steps: torch.Tensor  # [B, n] float32, whole numbers: the world's step count, per AGV

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.envs.utils import ExplorationType
@@ -201,11 +201,19 @@ class MADDPGLoss(DDPGLoss):
         )
 
 
-def add_agent_done(tensordict: TensorDictBase, group: str = "agents") -> TensorDictBase:
+def add_agent_done(
+    tensordict: TensorDictBase,
+    group: str = "agents",
+    agent_ended_key: NestedKey | None = None,
+) -> TensorDictBase:
     """Copies the root ``done``/``terminated`` of ``"next"`` into the agent group.
 
     TorchRL's value estimators need the done flags shaped like the per-agent
-    reward ``[*B, n, 1]``; the env writes them once per world ``[*B, 1]``.
+    reward ``[*B, n, 1]``; the env writes them once per world ``[*B, 1]``. With
+    ``agent_ended_key`` (a ``[*B, n]`` flag under ``"next"``, e.g.
+    ``("agents", "info", "stopped")`` of ``AGVEnv(collision_response="terminate")``)
+    an AGV whose own episode ended is done and terminated too, so that its value
+    target does not bootstrap past its end.
 
     Examples:
         >>> td = TensorDict({("next", "done"): torch.ones(4, 1, dtype=torch.bool),
@@ -215,7 +223,10 @@ def add_agent_done(tensordict: TensorDictBase, group: str = "agents") -> TensorD
         torch.Size([4, 2, 1])
     """
     reward = tensordict.get(("next", group, "reward"))
+    ended = None
+    if agent_ended_key is not None:
+        ended = tensordict.get(unravel_key(("next", agent_ended_key))).unsqueeze(-1).bool()
     for key in ("done", "terminated"):
-        flag = tensordict.get(("next", key))
-        tensordict.set(("next", group, key), flag.unsqueeze(-2).expand(reward.shape))
+        flag = tensordict.get(("next", key)).unsqueeze(-2).expand(reward.shape)
+        tensordict.set(("next", group, key), flag if ended is None else flag | ended)
     return tensordict

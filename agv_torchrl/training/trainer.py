@@ -9,6 +9,7 @@ the learner does one update per ``train.update_every`` collected transitions.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import logging
@@ -123,9 +124,13 @@ def check_memory(cfg: Config, env: AGVEnv) -> None:
         )
 
 
-def flatten_batch(batch: TensorDictBase) -> TensorDictBase:
-    """The collector's postproc: ``[worlds, time]`` to ``[transitions]``, done flags per AGV."""
-    return add_agent_done(batch.reshape(-1))
+def flatten_batch(batch: TensorDictBase, agent_ended_key=None) -> TensorDictBase:
+    """The collector's postproc: ``[worlds, time]`` to ``[transitions]``, done flags per AGV.
+
+    ``agent_ended_key``: the per-AGV end of an env whose AGVs' episodes end on
+    their own (``collision_response="terminate"``), see :func:`add_agent_done`.
+    """
+    return add_agent_done(batch.reshape(-1), agent_ended_key=agent_ended_key)
 
 
 class Trainer:
@@ -231,7 +236,14 @@ class Trainer:
             total_frames=-1,
             reset_at_each_iter=True,
             exploration_type=ExplorationType.RANDOM,
-            postproc=flatten_batch,
+            postproc=functools.partial(
+                flatten_batch,
+                agent_ended_key=(
+                    ("agents", "info", "stopped")
+                    if self.env.collision_response == "terminate"
+                    else None
+                ),
+            ),
             auto_register_policy_transforms=False,  # the actors are stateless
         )
 

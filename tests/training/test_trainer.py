@@ -69,6 +69,23 @@ class TestTrainer:
         cfg = tiny_config(buffer={"sampler": "proportional"}, env={"continuous_actions": True})
         assert Trainer(cfg, tmp_path).train()["updates"] > 0
 
+    def test_terminate_ends_each_agvs_value_target_on_its_own(self, tiny_config, tmp_path):
+        cfg = tiny_config(env={"n_agents": 2, "collision_response": "terminate"})
+        trainer = Trainer(cfg, tmp_path)
+        trainer.train()
+        stored = trainer.buffer.storage.get(torch.arange(len(trainer.buffer)))
+        ended = stored["next", "agents", "terminated"][..., 0]  # [N, n]
+        assert not stored["next", "terminated"].any()  # the trainer's worlds run in lockstep
+        assert ended.any()  # random early actions collide
+        assert (ended[:, 0] != ended[:, 1]).any()  # one AGV's end is not the other's
+        # a transition of an ended AGV earns nothing
+        assert (
+            stored["next", "agents", "reward"][..., 0][
+                stored["agents", "observation"][..., -1] == 1
+            ]
+            == 0
+        ).all()
+
     def test_non_finite_loss_stops_and_keeps_the_checkpoint(self, tiny_config, tmp_path):
         trainer = Trainer(tiny_config(train={"episodes": 16}), tmp_path)
         original = trainer.loss.forward
