@@ -3,6 +3,8 @@
 defaults:
   - config_schema
   - env: dual_agv
+  # what a collision does and what a close pass costs: safe (the default) or paper
+  - env_rules: safe
   # each algo preset picks its buffer (override it with buffer=...); without an algo
   # ('~algo') the schema's maddpg_per trains, so its rank buffer is the default here
   - buffer: rank

@@ -5,7 +5,14 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from agv_torchrl.config import Config, config_dir, config_from_dict, register_configs, to_config
+from agv_torchrl.config import (
+    Config,
+    EnvConfig,
+    config_dir,
+    config_from_dict,
+    register_configs,
+    to_config,
+)
 
 CONF = Path(config_dir())
 GROUPS = {
@@ -70,6 +77,28 @@ class TestPresets:
     def test_round_trip_through_a_dict(self):
         cfg = to_config(_compose("algo=ddpg", "env=single_agv"))
         assert config_from_dict(cfg.to_dict()) == cfg
+
+
+class TestRulesOfTheWorld:
+    """The default run uses the safe rules; the paper presets keep AGVEnv's (the paper's)."""
+
+    @pytest.mark.parametrize("preset", ["paper_single", "paper_dual", "paper_quad"])
+    def test_paper_presets_keep_the_papers_env(self, preset):
+        env = to_config(_compose(f"+experiment={preset}")).env
+        scenario = OmegaConf.load(CONF / "env" / f"{preset.replace('paper_', '')}_agv.yaml")
+        papers = EnvConfig(**{k: v for k, v in scenario.items() if k != "defaults"})
+        assert env == papers
+
+    @pytest.mark.parametrize("scenario", ["dual_agv", "quad_agv", "single_agv"])
+    def test_the_default_run_uses_the_safe_rules(self, scenario):
+        env = to_config(_compose(f"env={scenario}")).env
+        safe = OmegaConf.load(CONF / "env_rules" / "safe.yaml")
+        assert safe and all(getattr(env, key) == value for key, value in safe.items())
+        assert env.collision_response != EnvConfig().collision_response  # not the paper's
+
+    def test_a_user_override_wins_over_the_rules(self):
+        env = to_config(_compose("env.collision_response=terminate")).env
+        assert env.collision_response == "terminate"
 
 
 class TestValidation:

@@ -3,6 +3,7 @@
 #   agv-train -m +experiment=paper_dual algo=ddpg,ddpg_per,maddpg,maddpg_per seed=0,1,2,3,4
 defaults:
   - override /env: dual_agv
+  - override /env_rules: paper
 train:
   episodes: 30000
 eval:

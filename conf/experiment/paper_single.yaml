@@ -4,6 +4,7 @@
 #   agv-train -m +experiment=paper_single algo=ddpg,ddpg_per,maddpg,maddpg_per seed=0,1,2,3,4
 defaults:
   - override /env: single_agv
+  - override /env_rules: paper
 train:
   episodes: 5000
   # a departure: 4 updates per 100 transitions. The paper does not give its update

@@ -1,0 +1,6 @@
+# @package env
+# The paper's rules of the world: collisions do not stop an AGV, and Eq. 12's
+# proximity penalty has weight 1 (AGVEnv's own defaults). The paper presets
+# (+experiment=paper_*) use these.
+collision_response: none
+proximity_weight: 1.0
