@@ -12,7 +12,8 @@ from training and periodic evaluation) with three policies: the learned policy a
 ``AGVEnv(action_mask=True)`` allows) and the scripted ``PotentialFieldPolicy``. Per
 policy it records coverage, collisions per AGV-step (as the env counts them: under
 ``"stop"`` and ``"terminate"`` a halted AGV's collision counts once), the share of
-AGV-episodes with any collision, and the collision steps split by what was hit (from
+AGV-episodes with any collision, the share of AGVs that reached their target
+without touching anything in the episode ("clean arrivals"), and the collision steps split by what was hit (from
 the world state at each collision step; a step that touches two kinds counts for both).
 """
 
@@ -39,6 +40,7 @@ METRICS = (
     "coverage",
     "collision_rate",
     "touched",
+    "clean_arrivals",
     "static_per_agv_step",
     "moving_per_agv_step",
     "agv_per_agv_step",
@@ -83,10 +85,13 @@ def held_out_metrics(env, policy, *, seed: int) -> dict[str, float]:
         "agv_per_agv_step": (pair <= env.agent_collision_distance).any(-1),
     }
     steps = collided.numel()
+    touched = info["episode_collisions"][:, -1] > 0  # [B, n]: any collision in the episode
+    reached = info["reached"][:, -1].bool()
     return {
         "coverage": float(per_episode["coverage"].mean()),
         "collision_rate": float(per_episode["collision_rate"].mean()),
-        "touched": float((info["episode_collisions"][:, -1] > 0).float().mean()),
+        "touched": float(touched.float().mean()),
+        "clean_arrivals": float((reached & ~touched).float().mean()),
         **{name: float((kind & collided).sum()) / steps for name, kind in kinds.items()},
     }
 
@@ -138,9 +143,9 @@ def report(args: argparse.Namespace) -> None:
         groups[(row["n_agents"], row["label"], row["policy"])].append(row)
     print(
         "| AGVs | setup | policy | seeds | coverage | collisions per AGV-step | AGVs that touched "
-        "anything | static | moving | AGV |"
+        "anything | clean arrivals | static | moving | AGV |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     summary = {}
     for key in sorted(groups):
         group = groups[key]
@@ -150,7 +155,8 @@ def report(args: argparse.Namespace) -> None:
             _fmt(*stats["coverage"], 3),
             _fmt(*stats["collision_rate"], 4),
             _fmt(*stats["touched"], 3),
-            *(_fmt(*stats[m], 4) for m in METRICS[3:]),
+            _fmt(*stats["clean_arrivals"], 3),
+            *(_fmt(*stats[m], 4) for m in METRICS[4:]),
         ]
         print(f"| {key[0]} | {key[1]} | {key[2]} | {len(group)} | " + " | ".join(cells) + " |")
     if args.figure:

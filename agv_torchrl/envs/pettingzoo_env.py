@@ -54,7 +54,9 @@ class AGVParallelEnv(ParallelEnv):  # type: ignore[misc]
     ``terminated`` once all AGVs are parked on their targets, every agent
     ``truncated`` after ``max_steps``; then ``agents`` is empty until ``reset``.
     An AGV parked before the others stays among the ``agents``: its actions are
-    ignored and its reward is 0.
+    ignored and its reward is 0. With ``collision_response="terminate"`` an AGV's
+    own episode ends at its collision: that agent alone is ``terminated`` and
+    leaves ``agents`` (its halted AGV stays in the world).
 
     Args:
         render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns a frame of
@@ -131,6 +133,9 @@ class AGVParallelEnv(ParallelEnv):  # type: ignore[misc]
             )
         rows = []
         for agent in self.possible_agents:
+            if agent not in actions:  # an agent whose episode ended: its AGV is halted
+                rows.append(0)
+                continue
             action = actions[agent]
             if not self.action_spaces[agent].contains(action):
                 raise ValueError(
@@ -143,15 +148,20 @@ class AGVParallelEnv(ParallelEnv):  # type: ignore[misc]
         self._td = nxt.exclude(("agents", "reward"))
         reward = nxt["agents", "reward"][0, :, 0].tolist()
         terminated, truncated = bool(nxt["terminated"]), bool(nxt["truncated"])
+        ended = [False] * len(self.possible_agents)
+        if self.core.collision_response == "terminate":
+            ended = nxt["agents", "info", "stopped"][0].bool().tolist()
+        index = {agent: i for i, agent in enumerate(self.possible_agents)}
         agents = self.agents
-        if terminated or truncated:
-            self.agents = []
+        terminations = {a: terminated or ended[index[a]] for a in agents}
+        self.agents = [] if terminated or truncated else [a for a in agents if not terminations[a]]
+        observations, infos = self._observations(nxt), self._infos(nxt)
         return (
-            self._observations(nxt),
-            dict(zip(agents, reward, strict=True)),
-            dict.fromkeys(agents, terminated),
+            {a: observations[a] for a in agents},
+            {a: reward[index[a]] for a in agents},
+            terminations,
             dict.fromkeys(agents, truncated),
-            self._infos(nxt),
+            {a: infos[a] for a in agents},
         )
 
     def render(self) -> np.ndarray | None:

@@ -38,6 +38,12 @@ class TestPettingZooAPI:
             warnings.simplefilter("error", UserWarning)  # its warnings are failures here
             parallel_api_test(env, num_cycles=60)  # two episodes of at most 25 steps
 
+    def test_parallel_api_test_with_agents_that_end_alone(self):
+        env = parallel_env(n_agents=3, seed=0, collision_response="terminate")
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", UserWarning)
+            parallel_api_test(env, num_cycles=60)
+
     def test_parallel_seed_test(self):
         parallel_seed_test(lambda: parallel_env(n_agents=2), num_cycles=30)
 
@@ -133,6 +139,29 @@ class TestParallelEnv:
         assert terminations == {"agv_0": True, "agv_1": True}
         assert truncations == {"agv_0": False, "agv_1": False}
         assert env.agents == []
+
+    def test_terminate_ends_one_agents_episode(self):
+        env = parallel_env(
+            n_agents=2, seed=0, n_obstacles=1, n_moving_obstacles=0, collision_response="terminate"
+        )
+        env.reset(seed=0)
+        place_near_targets(env, [False, False])
+        w = env.core._world
+        w.obstacles = torch.tensor([[[0.1, -0.5]]])  # on agv_0's lane, 0.1 m ahead
+        w.obstacle_vel = torch.zeros(1, 1, 2)
+        ended_at = None
+        for t in range(6):
+            _, _, terminations, _, _ = env.step(dict.fromkeys(env.agents, STRAIGHT))
+            if terminations.get("agv_0"):
+                ended_at = t
+                break
+            assert not any(terminations.values())
+        assert ended_at is not None and terminations == {"agv_0": True, "agv_1": False}
+        assert env.agents == ["agv_1"]  # the other agent goes on alone
+        observations, rewards, _, _, _ = env.step({"agv_1": SPIN_LEFT})
+        assert set(observations) == set(rewards) == {"agv_1"}
+        with pytest.raises(ValueError, match="each live agent"):
+            env.step({"agv_0": STRAIGHT, "agv_1": STRAIGHT})
 
     def test_seeded_resets_are_reproducible(self):
         env = parallel_env(n_agents=2)
