@@ -8,7 +8,8 @@
 ``evaluate`` runs each checkpoint's own scenario (its collision response included) on
 ``--episodes`` held-out worlds (one ``max_steps`` episode each, seed ``--seed``, disjoint
 from training and periodic evaluation) with three policies: the learned policy alone
-(deterministic), the learned policy with the shield (the arg-max over the actions
+(deterministic; a policy trained with the shield is handed a mask that allows
+every action), the learned policy with the shield (the arg-max over the actions
 ``AGVEnv(action_mask=True)`` allows) and the scripted ``PotentialFieldPolicy``. Per
 policy it records coverage, collisions per AGV-step (as the env counts them: under
 ``"stop"`` and ``"terminate"`` a halted AGV's collision counts once), the share of
@@ -65,6 +66,28 @@ class Shielded(TensorDictModuleBase):
         return td
 
 
+class Unshielded(TensorDictModuleBase):
+    """A policy trained with the shield (``env.action_mask=true``), run without it.
+
+    Its actor masks its logits with ``("agents", "action_mask")``; this hands it a
+    mask that allows every action, so that the learned policy acts alone.
+    """
+
+    def __init__(self, policy: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.policy = policy
+        self.in_keys = list(policy.in_keys)
+        self.out_keys = list(policy.out_keys)
+
+    @torch.no_grad()
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        shield = td.get(("agents", "action_mask"))
+        td.set(("agents", "action_mask"), torch.ones_like(shield))
+        td = self.policy(td)
+        td.set(("agents", "action_mask"), shield)
+        return td
+
+
 def held_out_metrics(env, policy, *, seed: int) -> dict[str, float]:
     """One deterministic ``max_steps`` episode in each of ``env.num_envs`` seeded worlds."""
     env.set_seed(seed)
@@ -108,8 +131,9 @@ def evaluate(args: argparse.Namespace) -> None:
                 terminate_on_completion=False,
                 validate_actions=False,
             )
+            trained_with_shield = trained.config.env.action_mask
             policies = {
-                "learned": trained.policy,
+                "learned": Unshielded(trained.policy) if trained_with_shield else trained.policy,
                 "learned + shield": Shielded(trained.policy),
                 "potential field": PotentialFieldPolicy(env),
             }

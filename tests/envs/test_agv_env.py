@@ -707,3 +707,26 @@ class TestInvariants:
         metrics = episode_metrics(td)
         assert bool(((metrics["coverage"] >= 0) & (metrics["coverage"] <= 1)).all())
         assert bool(((metrics["collision_rate"] >= 0) & (metrics["collision_rate"] <= 1)).all())
+
+
+class TestThePapersWorldStaysAsItWas:
+    def test_a_seeded_rollout_matches_the_one_recorded_before_the_collision_responses(self):
+        """Values recorded with commit c1fc408 (before ``collision_response``), same script."""
+        gen = torch.Generator().manual_seed(7)
+
+        def policy(td):
+            idx = torch.randint(0, 10, (16, 2), generator=gen)
+            td.set(("agents", "action"), torch.nn.functional.one_hot(idx, 10).float())
+            return td
+
+        env = AGVEnv(num_envs=16, n_agents=2, seed=123)  # the paper's world, partial resets
+        r = env.rollout(60, policy, break_when_any_done=False)
+        nxt = r["next"]
+        assert nxt["agents", "observation"].double().sum().item() == pytest.approx(
+            8513.823999994038, rel=1e-6
+        )
+        assert nxt["agents", "reward"].double().sum().item() == pytest.approx(
+            1113.2410198152065, rel=1e-6
+        )
+        assert nxt["agents", "info", "episode_collisions"].sum().item() == 705.0
+        assert int(nxt["done"].sum()) == 32
