@@ -193,13 +193,19 @@ def plot(summary: dict[tuple, dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fleets = sorted({key[0] for key in summary})
-    fig, axes = plt.subplots(1, len(fleets), figsize=(6 * len(fleets), 4.5), squeeze=False)
+    fleets = sorted({key[0] for key in summary if not key[1].startswith("screen")})
+    fig, axes = plt.subplots(1, len(fleets), figsize=(6 * len(fleets), 5.5), squeeze=False)
     markers = {"learned": "o", "learned + shield": "s", "potential field": "^"}
     for ax, fleet in zip(axes[0], fleets, strict=True):
+        drawn_controller = False
         for (n, label, policy), stats in sorted(summary.items()):
-            if n != fleet or (policy == "potential field" and label != "default"):
+            # the multi-seed setups; the scripted controller once (it is the same on each)
+            if n != fleet or label.startswith("screen"):
                 continue
+            if policy == "potential field":
+                if drawn_controller:
+                    continue
+                drawn_controller = True
             (x, xh), (y, yh) = stats["collision_rate"], stats["coverage"]
             name = "potential field" if policy == "potential field" else f"{label}, {policy}"
             ax.errorbar(
@@ -214,10 +220,11 @@ def plot(summary: dict[tuple, dict], path: Path) -> None:
         ax.axvline(0.002, color="grey", ls="--", lw=0.8)
         ax.axhline(0.98, color="grey", ls=":", lw=0.8)
         ax.set_xscale("log")
+        ax.set_ylim(top=1.01)
         ax.set_xlabel("collisions per AGV-step (held out, log)")
         ax.set_ylabel("coverage (held out)")
         ax.set_title(f"{fleet} AGVs: mean and 95% interval over seeds")
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

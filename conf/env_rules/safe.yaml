@@ -1,7 +1,8 @@
 # @package env
-# The package's default rules of the world (docs/results.md#safe-agvs): a collision halts
-# the AGV for the rest of its episode (an emergency stop) and passing close to a body
-# costs ten times the paper's proximity penalty (Eq. 12). env_rules=paper restores the
-# paper's rules.
-collision_response: stop
-proximity_weight: 10.0
+# The package's default rules of the world (docs/results.md#safe-agvs): the safety shield
+# masks every action whose next pose would collide (envs/agv.md#safety-shield), in training
+# and whenever the trained policy runs; collisions and rewards are the paper's.
+# env_rules=stop halts a colliding AGV instead; env_rules=paper is the paper's world.
+action_mask: true
+collision_response: none
+proximity_weight: 1.0
