@@ -3,7 +3,7 @@
 defaults:
   - config_schema
   - env: dual_agv
-  # the rules of the world: safe (the shield, the default), stop (a collision halts the AGV) or paper
+  # the rules of the world: safe (a collision halts the AGV; the default), shield or paper
   - env_rules: safe
   # each algo preset picks its buffer (override it with buffer=...); without an algo
   # ('~algo') the schema's maddpg_per trains, so its rank buffer is the default here

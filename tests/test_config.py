@@ -94,11 +94,16 @@ class TestRulesOfTheWorld:
         env = to_config(_compose(f"env={scenario}")).env
         safe = OmegaConf.load(CONF / "env_rules" / "safe.yaml")
         assert safe and all(getattr(env, key) == value for key, value in safe.items())
-        assert env.action_mask and not EnvConfig().action_mask  # the shield: not the paper's
+        assert env.collision_response != EnvConfig().collision_response  # not the paper's
 
-    def test_the_stop_rules(self):
-        env = to_config(_compose("env_rules=stop")).env
-        assert (env.collision_response, env.proximity_weight, env.action_mask) == ("stop", 10, False)
+    def test_the_shield_rules(self):
+        env = to_config(_compose("env_rules=shield")).env
+        assert (env.collision_response, env.proximity_weight, env.action_mask) == ("none", 1, True)
+
+    def test_continuous_actions_under_the_shield_say_how_to_train_them(self):
+        with pytest.raises(ValueError, match="env.action_mask=false"):
+            to_config(_compose("env_rules=shield", "env.continuous_actions=true"))
+        assert to_config(_compose("env.continuous_actions=true"))
 
     def test_a_user_override_wins_over_the_rules(self):
         env = to_config(_compose("env.collision_response=terminate")).env

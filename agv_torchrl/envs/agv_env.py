@@ -292,7 +292,9 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self.validate_actions = validate_actions
         if action_mask and continuous_actions:
             raise ValueError(
-                "action_mask=True: the mask selects table rows, not continuous_actions"
+                "action_mask=True with continuous_actions=True: the shield masks rows of the "
+                "action table, which continuous actions do not use; turn one of them off "
+                "(agv-train: env.action_mask=false, or env_rules=safe or env_rules=paper)"
             )
         self.action_mask = action_mask
         self.terminate_on_completion = terminate_on_completion

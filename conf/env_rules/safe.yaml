@@ -1,8 +1,9 @@
 # @package env
-# The package's default rules of the world (docs/results.md#safe-agvs): the safety shield
-# masks every action whose next pose would collide (envs/agv.md#safety-shield), in training
-# and whenever the trained policy runs; collisions and rewards are the paper's.
-# env_rules=stop halts a colliding AGV instead; env_rules=paper is the paper's world.
-action_mask: true
-collision_response: none
-proximity_weight: 1.0
+# The package's default rules of the world (docs/results.md#safe-agvs): a collision halts
+# the AGV for the rest of its episode (an emergency stop), and passing close to a body costs
+# ten times Eq. 12's proximity penalty. Of the setups measured, its learned policy touches
+# least on its own. env_rules=shield trains with the safety shield instead; env_rules=paper
+# is the paper's world.
+action_mask: false
+collision_response: stop
+proximity_weight: 10.0
