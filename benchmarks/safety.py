@@ -220,7 +220,7 @@ def plot(summary: dict[tuple, dict], path: Path) -> None:
         ax.axvline(0.002, color="grey", ls="--", lw=0.8)
         ax.axhline(0.98, color="grey", ls=":", lw=0.8)
         ax.set_xscale("log")
-        ax.set_ylim(top=1.01)
+        ax.set_ylim(bottom=max(0.0, ax.get_ylim()[0]), top=1.01)  # coverage is a share
         ax.set_xlabel("collisions per AGV-step (held out, log)")
         ax.set_ylabel("coverage (held out)")
         ax.set_title(f"{fleet} AGVs: mean and 95% interval over seeds")
