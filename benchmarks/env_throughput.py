@@ -19,6 +19,9 @@ within a row the envs take turns (one timing each per round), so that a busy
 machine slows them alike.
 ``--with-reset`` times ``env.step_and_maybe_reset`` instead, with 25-step episodes
 (VMAS: ``max_steps=25``), the path a collector takes: partial resets included.
+``--collector`` times a TorchRL ``Collector`` (the synchronous one) with a random
+policy (``policy=None``), defaults otherwise, iterated for batches of
+``--collector-steps`` steps of every world: the path a new user takes.
 Random AGVs often reach their targets early, so some AGVEnv world resets at almost
 every step; ``--lockstep`` (``terminate_on_completion=False``, as the trainer runs)
 makes every world end at step 25, all at once.
@@ -32,17 +35,19 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import platform
 import time
 import warnings
 from collections.abc import Callable
 
 import torch
+from torchrl.envs import EnvBase
 from torchrl.envs.utils import step_mdp
 
 from agv_torchrl.envs import AGVEnv
 
-ENVS = ("agv", "vmas", "mpe2")
+ENVS = ("agv", "vmas", "mpe2", "agv_before")
 
 
 def _calibrate(run: Callable[[int], int], min_time: float) -> int:
@@ -95,10 +100,35 @@ def torchrl_runner(env, *, with_reset: bool) -> Callable[[int], int]:
     return run
 
 
-def make_agv(num_envs: int, n_agents: int, *, lockstep: bool = False) -> AGVEnv:
-    return AGVEnv(
-        num_envs=num_envs, n_agents=n_agents, terminate_on_completion=not lockstep, seed=0
+def collector_runner(env, steps_per_batch: int) -> Callable[[int], int]:
+    """Batches of a TorchRL ``Collector`` with a random policy and auto-resets."""
+    from torchrl.collectors import Collector
+
+    worlds = env.batch_size.numel()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # its deprecation notices of weight updaters
+        collector = Collector(env, None, frames_per_batch=worlds * steps_per_batch, total_frames=-1)
+    batches = iter(collector)
+
+    def run(steps: int) -> int:
+        for _ in range(steps):
+            next(batches)
+        return steps * steps_per_batch * worlds
+
+    return run
+
+
+def make_agv(num_envs: int, n_agents: int, *, lockstep: bool = False, before: bool = False):
+    env = AGVEnv(
+        num_envs=num_envs,
+        n_agents=n_agents,
+        terminate_on_completion=not lockstep,
+        draw_ahead=not before,
+        seed=0,
     )
+    if before:  # TorchRL's generic partial reset, a merge of the reset worlds per entry
+        env.maybe_reset = functools.partial(EnvBase.maybe_reset, env)
+    return env
 
 
 def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None):
@@ -142,11 +172,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
     parser.add_argument("--agents", type=int, nargs="+", default=[1, 2, 4])
-    parser.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
+    parser.add_argument(
+        "--envs",
+        nargs="+",
+        default=["agv", "vmas", "mpe2"],
+        choices=ENVS,
+        help="agv_before: AGVEnv's earlier reset path (draw_ahead=False, TorchRL's "
+        "generic maybe_reset), the same-process baseline of the reset and collector paths",
+    )
     parser.add_argument("--min-time", type=float, default=0.5)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--mpe-max-copies", type=int, default=64)
     parser.add_argument("--with-reset", action="store_true")
+    parser.add_argument("--collector", action="store_true", help="time a TorchRL Collector")
+    parser.add_argument("--collector-steps", type=int, default=16)
     parser.add_argument(
         "--lockstep", action="store_true", help="AGVEnv(terminate_on_completion=False)"
     )
@@ -160,21 +199,26 @@ def main() -> None:
     header = "| num_envs | AGVs | " + " | ".join(f"{e} steps/s" for e in args.envs)
     if {"agv", "vmas"} <= set(args.envs):
         header += " | AGV / VMAS"
+    if {"agv", "agv_before"} <= set(args.envs):
+        header += " | AGV / before"
     print(header + " |")
     print("|" + "---|" * (header.count("|")))
     notes = set()
     for n_agents in args.agents:
         for num_envs in args.sizes:
             runs = {}
+            episodes = args.with_reset or args.collector  # 25-step episodes, auto-reset
             for name in args.envs:
-                if name == "agv":
-                    runs[name] = torchrl_runner(
-                        make_agv(num_envs, n_agents, lockstep=args.lockstep),
-                        with_reset=args.with_reset,
-                    )
-                elif name == "vmas":
-                    env = make_vmas(num_envs, n_agents, 25 if args.with_reset else None)
-                    runs[name] = torchrl_runner(env, with_reset=args.with_reset)
+                if name in ("agv", "agv_before", "vmas"):
+                    if name == "vmas":
+                        env = make_vmas(num_envs, n_agents, 25 if episodes else None)
+                    else:
+                        before = name == "agv_before"
+                        env = make_agv(num_envs, n_agents, lockstep=args.lockstep, before=before)
+                    if args.collector:
+                        runs[name] = collector_runner(env, args.collector_steps)
+                    else:
+                        runs[name] = torchrl_runner(env, with_reset=args.with_reset)
                 else:
                     runs[name], copies = mpe2_runner(num_envs, n_agents, args.mpe_max_copies)
                     if copies < num_envs:
@@ -183,6 +227,8 @@ def main() -> None:
             cells = [f"{rate[e]:,.0f}" for e in args.envs]
             if "agv" in rate and "vmas" in rate:
                 cells.append(f"{rate['agv'] / rate['vmas']:.1f}x")
+            if "agv" in rate and "agv_before" in rate:
+                cells.append(f"{rate['agv'] / rate['agv_before']:.2f}x")
             print(f"| {num_envs} | {n_agents} | " + " | ".join(cells) + " |", flush=True)
     for note in sorted(notes):
         print(f"- {note}")

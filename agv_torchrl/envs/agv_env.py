@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import expand_right
 from torchrl.data import Binary, Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
@@ -140,6 +141,14 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             discrete actions only).
         validate_actions: check every action's shape, dtype, range and
             finiteness (costs a device sync per step).
+        draw_ahead: partial resets (the worlds that end while others go on, as
+            ``step_and_maybe_reset`` and TorchRL's collectors do them) take their
+            new worlds from a batch of ``num_envs`` worlds drawn ahead, one draw
+            per ``num_envs`` ended worlds instead of one per step; ``False``
+            draws each partial reset's worlds when it happens (the order of
+            draws of earlier versions). A full reset always draws every world, so
+            lockstep episodes (the trainer's) are the same either way; seeds
+            reproduce either way.
         device: torch device of the simulation.
         seed: seed of the env's own generator (``None``: drawn from torch).
 
@@ -195,6 +204,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         terminate_on_completion: bool = True,
         action_mask: bool = False,
         validate_actions: bool = True,
+        draw_ahead: bool = True,
         device: torch.device | str | None = None,
         seed: int | None = None,
     ) -> None:
@@ -290,6 +300,9 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self.wheelbase = float(wheelbase)
         self.max_steering = float(max_steering)
         self.validate_actions = validate_actions
+        self.draw_ahead = bool(draw_ahead)
+        self._ahead: dict[str, torch.Tensor] | None = None  # worlds drawn ahead, see _take
+        self._ahead_used = 0
         if action_mask and continuous_actions:
             raise ValueError(
                 "action_mask=True with continuous_actions=True: the shield masks rows of the "
@@ -466,29 +479,85 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.rng = torch.Generator(device=self.device).manual_seed(int(seed))
+        self._ahead = None  # drawn from the previous stream
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
+        self._respawn_where(mask)
+        return self._observe_now()
+
+    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Re-draws the worlds that are done and writes their first observation.
+
+        The same result, entry for entry, as :meth:`EnvBase.maybe_reset
+        <torchrl.envs.EnvBase.maybe_reset>` (which a collector's
+        ``step_and_maybe_reset`` calls), without its generic merge of the reset
+        worlds into ``tensordict`` (a ``torch.where`` per entry): the worlds
+        that are not done have not changed since their step, so the observation
+        of every world, taken now, is the merged one. Entries this env does not
+        write (the action, a policy's outputs) are zeroed in the worlds that
+        reset, as TorchRL's merge pads them (kept as they are when every world
+        resets).
+        """
+        done = tensordict.get("done", None)
+        if done is None or tuple(done.shape) != (self.num_envs, 1):
+            return super().maybe_reset(tensordict)
+        if not bool(done.any()):
+            return tensordict
+        every = bool(done.all())
+        self._respawn_where(done)
+        fresh = self._observe_now()
+        if not every:
+            written, ended = set(fresh.keys(True, True)), done.reshape(self.num_envs)
+            for key in tensordict.keys(True, True):
+                if key not in written:
+                    value = tensordict.get(key)
+                    tensordict.set(key, value.masked_fill(expand_right(ended, value.shape), 0))
+        return tensordict.update(fresh)
+
+    def _respawn_where(self, mask: torch.Tensor | None) -> None:
+        """Re-draws the worlds where ``mask`` (``[B, 1]`` or ``[B]``) is true; all if ``None``."""
         if mask is None:
             self._respawn(None, self.num_envs)
-        else:
-            mask = mask.reshape(self.num_envs)
-            if bool(mask.all()):
-                self._respawn(None, self.num_envs)
-            elif bool(mask.any()):
-                worlds = mask.nonzero().squeeze(-1)
-                self._respawn(worlds, worlds.numel())
+            return
+        mask = mask.reshape(self.num_envs)
+        if bool(mask.all()):
+            self._respawn(None, self.num_envs)
+        elif bool(mask.any()):
+            worlds = mask.nonzero().squeeze(-1)
+            self._respawn(worlds, worlds.numel())
+
+    def _observe_now(self) -> TensorDictBase:
+        """The observation of the current state, as a reset returns it."""
         rel, dist = self._relative()
-        return self._observe(
-            rel,
-            dist,
-            reward=None,
-            terminated=torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device),
-        )
+        # a new tensor each time: the tensordicts hand their entries out as they are
+        terminated = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        return self._observe(rel, dist, reward=None, terminated=terminated)
 
     def _respawn(self, worlds: torch.Tensor | None, count: int) -> None:
         """Re-draws the worlds ``worlds`` (a ``[count]`` index; ``None``: all of them)."""
-        gen, dev, w = self.rng, self.device, self._world
+        w = self._world
+        drawn = self._draw(count) if worlds is None or not self.draw_ahead else self._take(count)
+        for name, value in drawn.items():  # out of place: see World
+            current = getattr(w, name)
+            setattr(w, name, value if worlds is None else current.index_put((worlds,), value))
+        for name in World.CLEARED:
+            current = getattr(w, name)
+            cleared = (
+                torch.zeros_like(current) if worlds is None else current.index_fill(0, worlds, 0)
+            )
+            setattr(w, name, cleared)
+
+    def _take(self, count: int) -> dict[str, torch.Tensor]:
+        """``count`` new worlds from the ones drawn ahead (a new batch when they run out)."""
+        if self._ahead is None or self._ahead_used + count > self._ahead["pos"].shape[0]:
+            self._ahead, self._ahead_used = self._draw(max(count, self.num_envs)), 0
+        start, self._ahead_used = self._ahead_used, self._ahead_used + count
+        return {name: value[start : start + count] for name, value in self._ahead.items()}
+
+    def _draw(self, count: int) -> dict[str, torch.Tensor]:
+        """Draws ``count`` worlds: the AGVs' poses and targets, the obstacles."""
+        gen, dev = self.rng, self.device
         start, heading, target = sample_agents(
             count, self.n_agents, generator=gen, device=dev, **self._spawn
         )
@@ -512,22 +581,13 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         )
         angle = torch.rand(count, self.n_moving_obstacles, generator=gen, device=dev) * 2 * math.pi
         velocity = self.obstacle_speed * torch.stack((angle.cos(), angle.sin()), -1)
-        drawn = {
+        return {
             "pos": start,
             "heading": heading,
             "target": target,
             "obstacles": torch.cat((static, moving), dim=1),
             "obstacle_vel": torch.cat((torch.zeros_like(static), velocity), dim=1),
         }
-        for name, value in drawn.items():  # out of place: see World
-            current = getattr(w, name)
-            setattr(w, name, value if worlds is None else current.index_put((worlds,), value))
-        for name in World.CLEARED:
-            current = getattr(w, name)
-            cleared = (
-                torch.zeros_like(current) if worlds is None else current.index_fill(0, worlds, 0)
-            )
-            setattr(w, name, cleared)
 
     # ------------------------------------------------------------------- step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -15,7 +15,7 @@ import typing
 from agv_torchrl.envs.agv_env import AGVEnv
 
 #: ``AGVEnv`` arguments that are not scenario parameters: the batch size, the
-#: device, the seed, episode bookkeeping, input checks, and the two action
+#: device, the seed, episode bookkeeping, input checks, how resets draw, and the two action
 #: options that take Python objects (``action_table``) or change the action spec
 #: (``categorical_actions``).
 RUNTIME_ARGUMENTS = (
@@ -24,6 +24,7 @@ RUNTIME_ARGUMENTS = (
     "seed",
     "terminate_on_completion",
     "validate_actions",
+    "draw_ahead",
     "action_table",
     "categorical_actions",
 )

@@ -11,7 +11,15 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
-from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs import (
+    Compose,
+    EnvBase,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from agv_torchrl.envs import INFO_KEYS, AGVEnv
@@ -247,6 +255,59 @@ class TestPartialReset:
         torch.testing.assert_close(final, td["agents", "info", "target"][:, 24])
         assert not torch.equal(final, td["agents", "info", "target"][:, 25])
         assert td["agents", "info", "episode_steps"][:, 25].eq(0).all()
+
+    @pytest.mark.parametrize(
+        "variant",
+        [
+            {},
+            {"collision_response": "stop", "action_mask": True},
+            {"n_agents": 4, "kinematics": "bicycle", "collision_response": "terminate"},
+        ],
+    )
+    def test_maybe_reset_is_torchrls_merge_entry_for_entry(self, variant):
+        # AGVEnv.maybe_reset skips TorchRL's generic merge; the result must not change
+        own, generic = (AGVEnv(num_envs=32, seed=3, **variant) for _ in range(2))
+        td_own, td_generic = own.reset(), generic.reset()
+        resets = partial = 0
+        for a in random_actions(own, 60, seed=1):
+            td_own = own._step_mdp(own.step(td_own.set(("agents", "action"), a)))
+            td_generic = generic._step_mdp(generic.step(td_generic.set(("agents", "action"), a)))
+            done = td_own["done"]
+            resets += int(done.sum())
+            partial += bool(done.any() and not done.all())
+            td_own = own.maybe_reset(td_own)
+            td_generic = EnvBase.maybe_reset(generic, td_generic)
+            assert set(td_own.keys(True, True)) == set(td_generic.keys(True, True))
+            for key in td_generic.keys(True, True):
+                assert torch.equal(td_own[key], td_generic[key]), key
+        assert partial >= 5 and resets > 32  # the partial path was taken, several times
+
+    def test_step_and_maybe_reset_redraws_only_the_worlds_that_ended(self):
+        env = AGVEnv(num_envs=64, n_agents=2, seed=5)
+        td = env.reset()
+        for a in random_actions(env, 40, seed=2):
+            before = env._world.target
+            stepped, td = env.step_and_maybe_reset(td.set(("agents", "action"), a))
+            ended = stepped["next", "done"].squeeze(-1)
+            after = td["agents", "info"]
+            assert torch.equal(after["target"][~ended], before[~ended])
+            assert torch.equal(
+                after["position"][~ended], stepped["next", "agents", "info", "position"][~ended]
+            )
+            assert after["episode_steps"][ended].eq(0).all()
+            assert (after["target"][ended] != before[ended]).any(-1).all()
+            assert not td["done"].any()
+
+    def test_auto_reset_rollouts_reproduce_with_the_seed(self):
+        def rollout(seed):
+            env = AGVEnv(num_envs=16, n_agents=2, seed=seed)
+            torch.manual_seed(0)  # the random actions
+            return env.rollout(60, break_when_any_done=False)
+
+        first, again, other = rollout(4), rollout(4), rollout(5)
+        assert int(first["next", "done"].sum()) > 16  # worlds ended and were re-drawn
+        assert (first == again).all()
+        assert not torch.equal(first["agents", "info", "target"], other["agents", "info", "target"])
 
 
 # ----------------------------------------------------------------- dynamics
@@ -710,8 +771,8 @@ class TestInvariants:
 
 
 class TestThePapersWorldStaysAsItWas:
-    def test_a_seeded_rollout_matches_the_one_recorded_before_the_collision_responses(self):
-        """Values recorded with commit c1fc408 (before ``collision_response``), same script."""
+    @staticmethod
+    def rollout(**kwargs) -> TensorDict:
         gen = torch.Generator().manual_seed(7)
 
         def policy(td):
@@ -719,9 +780,15 @@ class TestThePapersWorldStaysAsItWas:
             td.set(("agents", "action"), torch.nn.functional.one_hot(idx, 10).float())
             return td
 
-        env = AGVEnv(num_envs=16, n_agents=2, seed=123)  # the paper's world, partial resets
-        r = env.rollout(60, policy, break_when_any_done=False)
-        nxt = r["next"]
+        env = AGVEnv(num_envs=16, n_agents=2, seed=123, **kwargs)  # the paper's world
+        return env.rollout(60, policy, break_when_any_done=False)
+
+    def test_a_seeded_rollout_matches_the_one_recorded_before_the_collision_responses(self):
+        """Values recorded with commit c1fc408 (before ``collision_response``), same script.
+
+        Partial resets drawing their worlds when they happen, as they did then.
+        """
+        nxt = self.rollout(draw_ahead=False)["next"]
         assert nxt["agents", "observation"].double().sum().item() == pytest.approx(
             8513.823999994038, rel=1e-6
         )
@@ -730,3 +797,15 @@ class TestThePapersWorldStaysAsItWas:
         )
         assert nxt["agents", "info", "episode_collisions"].sum().item() == 705.0
         assert int(nxt["done"].sum()) == 32
+
+    def test_drawing_ahead_changes_only_the_worlds_of_partial_resets(self):
+        # the first episode of every world, and lockstep episodes, are drawn as before
+        ahead, before = self.rollout(), self.rollout(draw_ahead=False)
+        first_end = int(before["next", "done"].squeeze(-1).float().argmax(-1).min())
+        assert first_end > 0  # every world ends within 60 steps, none at the first
+        assert (ahead[:, : first_end + 1] == before[:, : first_end + 1]).all()
+        assert not torch.equal(
+            ahead["agents", "info", "target"], before["agents", "info", "target"]
+        )
+        lockstep = {"terminate_on_completion": False}
+        assert (self.rollout(**lockstep) == self.rollout(draw_ahead=False, **lockstep)).all()
