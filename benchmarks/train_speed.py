@@ -9,6 +9,12 @@ costs. ``--full`` runs the 30000 episodes instead and reports the measured time.
 
     python benchmarks/train_speed.py               # ~1-2 minutes
     python benchmarks/train_speed.py --full        # the whole 30000-episode run
+    python benchmarks/train_speed.py --compile     # one update, eager against torch.compile
+
+``--compile`` fills the default run's buffer with a few collected batches, samples
+one batch of 1024 and times the update on it (the loss's forward and backward and
+both Adam steps), eager and with the loss module under ``torch.compile``
+(inductor), in turns in the same process; the compile time is reported apart.
 """
 
 from __future__ import annotations
@@ -30,8 +36,12 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="run the 30000 episodes")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--algo", default="maddpg_per")
+    parser.add_argument("--compile", action="store_true", help="eager vs torch.compile update")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.compile:
+        compare_compiled_update(args)
+        return
     episodes = 30_000 if args.full else args.episodes
     overrides = [
         f"algo={args.algo}",
@@ -67,6 +77,50 @@ def main() -> None:
         "priority_ms_per_update": round(1e3 * t["priority"] / updates, 2),
         "training_fps": round(frames / t["total"], 1),
         "projected_30000_episode_run_s": round(projected, 1),
+    }
+    print(json.dumps(report, indent=1))
+
+
+def compare_compiled_update(args, rounds: int = 5, per_round: int = 20) -> None:
+    """Milliseconds per update on one fixed batch, eager and compiled, in turns."""
+    cfg = compose_config([f"algo={args.algo}", "train.progress=false", "logger=none"])
+    trainer = Trainer(cfg, tempfile.mkdtemp())
+    batches = iter(trainer.collector)
+    while len(trainer.buffer) < 4 * cfg.train.batch_size:
+        trainer._ingest(next(batches))
+    batch = trainer.buffer.sample()
+    optims = (trainer.optim_critic, trainer.optim_actor)
+
+    def update(loss_fn) -> None:
+        losses = loss_fn(batch)
+        for optim in optims:
+            optim.zero_grad()
+        (losses["loss_value"] + losses["loss_actor"]).backward()
+        for optim in optims:
+            optim.step()
+
+    start = time.perf_counter()
+    compiled = torch.compile(trainer.loss)
+    update(compiled)
+    compile_s = time.perf_counter() - start
+    runs = {"eager": trainer.loss, "compiled": compiled}
+    best = dict.fromkeys(runs, float("inf"))
+    for _ in range(rounds):
+        for name, loss_fn in runs.items():
+            update(loss_fn)  # warm
+            start = time.perf_counter()
+            for _ in range(per_round):
+                update(loss_fn)
+            best[name] = min(best[name], (time.perf_counter() - start) / per_round)
+    report = {
+        "command": "python benchmarks/train_speed.py --compile",
+        "threads": args.threads,
+        "algo": args.algo,
+        "batch_size": cfg.train.batch_size,
+        "compile_s": round(compile_s, 1),
+        "eager_ms_per_update": round(1e3 * best["eager"], 2),
+        "compiled_ms_per_update": round(1e3 * best["compiled"], 2),
+        "compiled_over_eager": round(best["compiled"] / best["eager"], 3),
     }
     print(json.dumps(report, indent=1))
 
