@@ -38,6 +38,13 @@ class TestWheel:
         for preset in sorted((ROOT / "conf").rglob("*.yaml")):
             assert f"agv_torchrl/conf/{preset.relative_to(ROOT / 'conf')}" in names
 
+    def test_shipped_maps_are_inside_the_wheel(self, wheel):
+        names = set(zipfile.ZipFile(wheel).namelist())
+        maps = sorted((ROOT / "agv_torchrl" / "envs" / "maps").glob("*.map"))
+        assert maps
+        for path in maps:
+            assert f"agv_torchrl/envs/maps/{path.name}" in names
+
     def test_installed_wheel_composes_from_any_directory(self, wheel, tmp_path):
         target = tmp_path / "site"
         subprocess.run(

@@ -1,0 +1,478 @@
+"""Warehouse layouts: the static geometry of a world (shelves and walls as rectangles, stations).
+
+A :class:`Layout` is a floor ``[-width / 2, width / 2] x [-height / 2, height / 2]``
+(metres, centred on the origin like the open arena) with axis-aligned rectangular
+obstacles and pick and drop stations. Layouts come from
+
+* :func:`warehouse`: a parametric generator (rows and columns of shelf blocks,
+  aisles between the rows, cross-aisles between the columns, stations along the
+  left and right edges), with the presets of :data:`LAYOUTS`;
+* :func:`read_map`: a MovingAI ``.map`` grid file (the format of the path-finding
+  benchmarks), whose blocked cells are merged into few rectangles
+  (:func:`merge_blocked`);
+* your own ``Layout(...)``.
+
+:func:`load_layout` takes any of these (``None``, a preset's name, a path, a
+layout). The geometry is batched torch: :func:`rect_gap` is the exact distance
+from points to rectangles (a disc of radius ``r`` at ``p`` touches rectangle ``j``
+iff ``rect_gap(p)[..., j] <= r``), and :func:`sample_free_points` draws points
+clear of every rectangle. See ``docs/envs/warehouse.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+__all__ = [
+    "LAYOUTS",
+    "Layout",
+    "MapFormatError",
+    "draw_layout",
+    "load_layout",
+    "merge_blocked",
+    "read_map",
+    "rect_gap",
+    "sample_free_points",
+    "shipped_maps",
+    "warehouse",
+    "write_map",
+]
+
+#: the cell characters of a MovingAI map: passable, and blocked
+FREE_CELLS = frozenset(".GS")
+BLOCKED_CELLS = frozenset("@OTW")
+
+
+class MapFormatError(ValueError):
+    """A ``.map`` file that does not follow the MovingAI format (the message says where)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """The static geometry of a world.
+
+    Args:
+        width: floor extent along x (m); the floor is centred on the origin.
+        height: floor extent along y (m).
+        rectangles: ``[R, 4]`` obstacles as ``(x_min, y_min, x_max, y_max)``.
+        pick: ``[P, 2]`` pick stations (where loads are taken).
+        drop: ``[D, 2]`` drop stations (where loads are left).
+        name: a label for plots and logs.
+
+    Examples:
+        >>> lay = Layout(2.0, 1.0, rectangles=[[-0.2, -0.1, 0.2, 0.1]], name="one box")
+        >>> lay.rectangles.shape, lay.bounds
+        (torch.Size([1, 4]), (-1.0, -0.5, 1.0, 0.5))
+    """
+
+    width: float
+    height: float
+    rectangles: torch.Tensor | Sequence[Sequence[float]] = ()
+    pick: torch.Tensor | Sequence[Sequence[float]] = ()
+    drop: torch.Tensor | Sequence[Sequence[float]] = ()
+    name: str = "layout"
+
+    def __post_init__(self) -> None:
+        for side in ("width", "height"):
+            value = getattr(self, side)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"Layout {side}={value!r}: expected a positive finite number")
+        for field, columns in (("rectangles", 4), ("pick", 2), ("drop", 2)):
+            value = torch.as_tensor(getattr(self, field), dtype=torch.float32)
+            if value.numel() == 0:
+                value = value.reshape(0, columns)
+            if value.ndim != 2 or value.shape[1] != columns:
+                raise ValueError(
+                    f"Layout {field}: expected shape [N, {columns}], got {list(value.shape)}"
+                )
+            if not torch.isfinite(value).all():
+                raise ValueError(f"Layout {field}: every value must be finite")
+            object.__setattr__(self, field, value)
+        r = self.rectangles
+        if ((r[:, 2] <= r[:, 0]) | (r[:, 3] <= r[:, 1])).any():
+            bad = int(((r[:, 2] <= r[:, 0]) | (r[:, 3] <= r[:, 1])).nonzero()[0])
+            raise ValueError(
+                f"Layout rectangles[{bad}]={_rounded(r[bad])}: expected x_min < x_max and "
+                "y_min < y_max"
+            )
+        x0, y0, x1, y1 = self.bounds
+        for field in ("pick", "drop"):
+            p = getattr(self, field)
+            outside = (p[:, 0] < x0) | (p[:, 0] > x1) | (p[:, 1] < y0) | (p[:, 1] > y1)
+            if outside.any():
+                bad = int(outside.nonzero()[0])
+                raise ValueError(
+                    f"Layout {field}[{bad}]={p[bad].tolist()} lies outside the floor {self.bounds}"
+                )
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """The floor as ``(x_min, y_min, x_max, y_max)``."""
+        return (-self.width / 2, -self.height / 2, self.width / 2, self.height / 2)
+
+    def to_grid(self, cell_size: float) -> torch.Tensor:
+        """The ``[H, W]`` occupancy grid (``True``: blocked), row 0 at the top (largest y).
+
+        A cell is blocked when its centre lies inside a rectangle (boundary included).
+        """
+        if not (cell_size > 0 and math.isfinite(cell_size)):
+            raise ValueError(f"cell_size={cell_size!r}: expected a positive finite number")
+        cols, rows = round(self.width / cell_size), round(self.height / cell_size)
+        if cols < 1 or rows < 1:
+            raise ValueError(f"cell_size={cell_size} is larger than the floor")
+        x0, _, _, y1 = self.bounds
+        xs = x0 + (torch.arange(cols) + 0.5) * cell_size
+        ys = y1 - (torch.arange(rows) + 0.5) * cell_size
+        centres = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1)  # [rows, cols, 2]
+        if not len(self.rectangles):
+            return torch.zeros(rows, cols, dtype=torch.bool)
+        return (rect_gap(centres, self.rectangles) <= 0).any(-1)
+
+
+def _rounded(values: torch.Tensor) -> list[float]:
+    """Values for a message: float32 printed as the number it was given as."""
+    return [round(v, 6) for v in values.tolist()]
+
+
+def rect_gap(points: torch.Tensor, rectangles: torch.Tensor) -> torch.Tensor:
+    """Euclidean distance from each point ``[..., 2]`` to each rectangle ``[R, 4]``: ``[..., R]``.
+
+    Zero inside a rectangle and on its boundary. A disc of radius ``r`` centred
+    at a point overlaps rectangle ``j`` exactly when ``gap[..., j] <= r``.
+
+    Examples:
+        >>> box = torch.tensor([[0.0, 0.0, 1.0, 1.0]])
+        >>> rect_gap(torch.tensor([[0.5, 0.5], [2.0, 0.5], [4.0, 5.0]]), box).squeeze(-1)
+        tensor([0., 1., 5.])
+    """
+    p = points.unsqueeze(-2)  # [..., 1, 2]
+    low, high = rectangles[:, :2], rectangles[:, 2:]
+    outside = torch.maximum(low - p, p - high).clamp_min(0.0)  # [..., R, 2]
+    return torch.linalg.vector_norm(outside, dim=-1)
+
+
+def merge_blocked(grid: torch.Tensor) -> list[tuple[int, int, int, int]]:
+    """Covers the ``True`` cells of a ``[H, W]`` grid with disjoint rectangles of cells.
+
+    Returns ``(row, col, rows, cols)`` tuples. Greedy, in reading order: each
+    uncovered blocked cell starts a rectangle that grows right along its row,
+    then down as long as the whole span stays blocked and uncovered. Shelf
+    blocks and walls become one rectangle each.
+
+    Examples:
+        >>> grid = torch.tensor([[1, 1, 0], [1, 1, 0], [0, 0, 1]], dtype=torch.bool)
+        >>> merge_blocked(grid)
+        [(0, 0, 2, 2), (2, 2, 1, 1)]
+    """
+    if grid.ndim != 2:
+        raise ValueError(f"grid: expected shape [H, W], got {list(grid.shape)}")
+    todo = grid.to(torch.bool).tolist()
+    height, width = len(todo), len(todo[0]) if todo else 0
+    out = []
+    for r in range(height):
+        row = todo[r]
+        c = 0
+        while c < width:
+            if not row[c]:
+                c += 1
+                continue
+            end = c
+            while end < width and row[end]:
+                end += 1
+            bottom = r + 1
+            while bottom < height and all(todo[bottom][c:end]):
+                bottom += 1
+            for rr in range(r, bottom):
+                todo[rr][c:end] = [False] * (end - c)
+            out.append((r, c, bottom - r, end - c))
+            c = end
+    return out
+
+
+def _grid_layout(grid: torch.Tensor, cell_size: float, name: str, pick=(), drop=()) -> Layout:
+    rows, cols = grid.shape
+    width, height = cols * cell_size, rows * cell_size
+    rects = [
+        [
+            -width / 2 + c * cell_size,
+            height / 2 - (r + nr) * cell_size,
+            -width / 2 + (c + nc) * cell_size,
+            height / 2 - r * cell_size,
+        ]
+        for r, c, nr, nc in merge_blocked(grid)
+    ]
+    return Layout(width, height, rectangles=rects, pick=pick, drop=drop, name=name)
+
+
+def read_map(path: str | Path, cell_size: float = 0.1) -> Layout:
+    """Reads a MovingAI ``.map`` file: a header, then ``height`` rows of ``width`` cells.
+
+    The header is ``type <name>``, ``height <H>``, ``width <W>`` and ``map``;
+    ``.``, ``G`` and ``S`` cells are free, ``@``, ``O``, ``T`` and ``W`` are
+    blocked. Each cell becomes a ``cell_size`` square (metres); adjacent blocked
+    cells are merged into rectangles (:func:`merge_blocked`). The map has no
+    stations: :func:`load_layout` places them, or pass your own
+    ``dataclasses.replace(layout, pick=..., drop=...)``.
+
+    Raises:
+        MapFormatError: naming the line and what was expected there.
+        ValueError: a map without a free cell.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"map file {str(path)!r} does not exist")
+    lines = path.read_text().splitlines()
+
+    def header(i: int, key: str) -> str:
+        if i >= len(lines):
+            raise MapFormatError(f"{path}: the file ends before its {key!r} line")
+        parts = lines[i].split()
+        if not parts or parts[0].lower() != key:
+            raise MapFormatError(f"{path}, line {i + 1}: expected {key!r}, got {lines[i]!r}")
+        return " ".join(parts[1:])
+
+    header(0, "type")
+    size = {}
+    for i, key in ((1, "height"), (2, "width")):
+        value = header(i, key)
+        if not value.isdigit() or int(value) < 1:
+            raise MapFormatError(
+                f"{path}, line {i + 1}: {key} must be a positive integer, got {value!r}"
+            )
+        size[key] = int(value)
+    header(3, "map")
+    rows = lines[4:]
+    while rows and not rows[-1].strip():
+        rows.pop()
+    if len(rows) != size["height"]:
+        raise MapFormatError(f"{path}: height {size['height']} but {len(rows)} rows of cells")
+    grid = torch.zeros(size["height"], size["width"], dtype=torch.bool)
+    for r, row in enumerate(rows):
+        if len(row) != size["width"]:
+            raise MapFormatError(
+                f"{path}, line {r + 5}: width {size['width']} but {len(row)} cells"
+            )
+        for c, cell in enumerate(row):
+            if cell in BLOCKED_CELLS:
+                grid[r, c] = True
+            elif cell not in FREE_CELLS:
+                raise MapFormatError(
+                    f"{path}, line {r + 5}, column {c + 1}: unknown cell {cell!r} (free: "
+                    f"{''.join(sorted(FREE_CELLS))}, blocked: {''.join(sorted(BLOCKED_CELLS))})"
+                )
+    if bool(grid.all()):
+        raise ValueError(f"{path}: the map has no free cell")
+    return _grid_layout(grid, cell_size, name=path.stem)
+
+
+def write_map(layout: Layout, path: str | Path, cell_size: float = 0.1) -> Path:
+    """Writes ``layout`` as a MovingAI ``.map`` file of ``cell_size`` cells (``type octile``)."""
+    grid = layout.to_grid(cell_size)
+    rows = ["".join("@" if cell else "." for cell in row) for row in grid.tolist()]
+    text = "\n".join(
+        ["type octile", f"height {grid.shape[0]}", f"width {grid.shape[1]}", "map", *rows]
+    )
+    path = Path(path)
+    path.write_text(text + "\n")
+    return path
+
+
+def warehouse(
+    rows: int = 3,
+    cols: int = 2,
+    *,
+    shelf_length: float = 1.6,
+    shelf_depth: float = 0.4,
+    aisle_width: float = 0.5,
+    cross_aisle_width: float = 0.6,
+    margin: float = 0.6,
+    name: str | None = None,
+) -> Layout:
+    """A warehouse floor: ``rows x cols`` shelf blocks, aisles, a perimeter corridor, stations.
+
+    Each shelf block is ``shelf_length`` (along x) by ``shelf_depth`` (along y).
+    Aisles of ``aisle_width`` separate the rows, cross-aisles of
+    ``cross_aisle_width`` the columns, and a corridor of ``margin`` runs around
+    the floor. One pick station sits in the left corridor and one drop station
+    in the right corridor at the mouth of each aisle and beside the outer rows
+    (``rows + 1`` of each), in the middle of the corridor.
+
+    Examples:
+        >>> lay = warehouse(rows=2, cols=2)
+        >>> len(lay.rectangles), len(lay.pick), len(lay.drop)
+        (4, 3, 3)
+        >>> round(lay.width, 2), round(lay.height, 2)
+        (5.0, 2.5)
+    """
+    for key, value in (("rows", rows), ("cols", cols)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"warehouse {key}={value!r}: expected a positive integer")
+    sizes = {
+        "shelf_length": shelf_length,
+        "shelf_depth": shelf_depth,
+        "aisle_width": aisle_width,
+        "cross_aisle_width": cross_aisle_width,
+        "margin": margin,
+    }
+    for key, value in sizes.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"warehouse {key}={value!r}: expected a positive finite number")
+    width = 2 * margin + cols * shelf_length + (cols - 1) * cross_aisle_width
+    height = 2 * margin + rows * shelf_depth + (rows - 1) * aisle_width
+    x0, y0 = -width / 2, -height / 2
+    rects = []
+    for i in range(rows):
+        bottom = y0 + margin + i * (shelf_depth + aisle_width)
+        for j in range(cols):
+            left = x0 + margin + j * (shelf_length + cross_aisle_width)
+            rects.append([left, bottom, left + shelf_length, bottom + shelf_depth])
+    # the free lanes along y: below the first row, each aisle, above the last row
+    lanes = [y0 + margin / 2]
+    lanes += [
+        y0 + margin + i * (shelf_depth + aisle_width) + shelf_depth + aisle_width / 2
+        for i in range(rows - 1)
+    ]
+    lanes.append(-y0 - margin / 2)
+    pick = [[x0 + margin / 2, y] for y in lanes]
+    drop = [[-x0 - margin / 2, y] for y in lanes]
+    return Layout(
+        width,
+        height,
+        rectangles=rects,
+        pick=pick,
+        drop=drop,
+        name=name or f"warehouse {rows}x{cols}",
+    )
+
+
+#: shipped layouts by name (``load_layout("warehouse_small")``); see docs/envs/warehouse.md
+LAYOUTS = {
+    "warehouse_small": dict(rows=3, cols=2),
+    "warehouse_medium": dict(rows=4, cols=3),
+    "warehouse_large": dict(rows=6, cols=4),
+    "warehouse_xl": dict(rows=8, cols=6),
+}
+
+#: the ``.map`` files shipped with the package, by name
+MAPS_DIR = Path(__file__).with_name("maps")
+
+
+def shipped_maps() -> dict[str, Path]:
+    """The ``.map`` files shipped in ``agv_torchrl/envs/maps``, by file stem."""
+    return {p.stem: p for p in sorted(MAPS_DIR.glob("*.map"))}
+
+
+def load_layout(spec: None | str | Path | Layout, cell_size: float = 0.1) -> Layout | None:
+    """A layout from ``None`` (the open arena: returns ``None``), a name, a ``.map`` path or a layout.
+
+    A name is one of :data:`LAYOUTS` or of the shipped maps (:func:`shipped_maps`).
+    A map read from a file gets one pick station in the free cell nearest the
+    middle of its left edge and one drop station nearest the middle of its right
+    edge.
+
+    Examples:
+        >>> load_layout("warehouse_small").name
+        'warehouse_small'
+        >>> load_layout("nowhere")
+        Traceback (most recent call last):
+        ...
+        ValueError: layout='nowhere': expected None, a path to a .map file, a Layout, or one of warehouse_large, warehouse_medium, warehouse_small, warehouse_xl, warehouse_small_grid
+    """
+    if spec is None or isinstance(spec, Layout):
+        return spec
+    if isinstance(spec, str) and spec in LAYOUTS:
+        return warehouse(**LAYOUTS[spec], name=spec)
+    maps = shipped_maps()
+    if isinstance(spec, str) and spec in maps:
+        spec = maps[spec]
+    path = Path(spec)
+    if path.suffix == ".map":
+        layout = read_map(path, cell_size)
+        return dataclasses.replace(
+            layout, pick=[_free_point_near(layout, -1.0)], drop=[_free_point_near(layout, 1.0)]
+        )
+    names = ", ".join([*sorted(LAYOUTS), *maps])
+    raise ValueError(
+        f"layout={spec!r}: expected None, a path to a .map file, a Layout, or one of {names}"
+    )
+
+
+def _free_point_near(layout: Layout, side: float) -> list[float]:
+    """The free cell centre nearest the middle of the left (``side=-1``) or right edge."""
+    cell = min(layout.width, layout.height) / 64
+    x0, y0, x1, y1 = layout.bounds
+    xs = torch.arange(x0 + cell / 2, x1, cell)
+    ys = torch.arange(y0 + cell / 2, y1, cell)
+    points = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1).reshape(-1, 2)
+    if len(layout.rectangles):
+        points = points[(rect_gap(points, layout.rectangles) > cell).all(-1)]
+    if not len(points):
+        raise ValueError(f"layout {layout.name!r} has no free room for a station")
+    goal = torch.tensor([side * layout.width / 2, 0.0])
+    return points[(points - goal).norm(dim=-1).argmin()].tolist()
+
+
+def sample_free_points(
+    layout: Layout,
+    shape: Sequence[int],
+    *,
+    clearance: float,
+    generator: torch.Generator,
+    device: torch.device | str | None = None,
+    tries: int = 32,
+) -> torch.Tensor:
+    """Uniform points ``[*shape, 2]`` on the floor at least ``clearance`` from walls and shelves.
+
+    Rejection sampling, batched: ``tries`` candidates per point, the first clear
+    one kept. Raises ``ValueError`` when some point found no clear candidate
+    (the layout has too little free room for that clearance).
+    """
+    x0, y0, x1, y1 = layout.bounds
+    low = torch.tensor([x0 + clearance, y0 + clearance], device=device)
+    high = torch.tensor([x1 - clearance, y1 - clearance], device=device)
+    if (high <= low).any():
+        raise ValueError(
+            f"clearance={clearance} leaves no room on the {layout.width} x {layout.height} floor"
+        )
+    u = torch.rand(*shape, tries, 2, generator=generator, device=device)
+    candidates = low + u * (high - low)
+    rects = layout.rectangles.to(candidates.device)
+    clear = (rect_gap(candidates, rects) >= clearance).all(-1) if len(rects) else None
+    if clear is None:
+        return candidates[..., 0, :]
+    if not bool(clear.any(-1).all()):
+        share = float(clear.float().mean())
+        raise ValueError(
+            f"layout {layout.name!r}: no point clear of the shelves by clearance={clearance} "
+            f"in {tries} tries ({share:.1%} of the floor is clear); lower the clearance"
+        )
+    first = clear.to(torch.int8).argmax(-1)  # [*shape]
+    index = first[..., None, None].expand(*first.shape, 1, 2)
+    return candidates.gather(-2, index).squeeze(-2)
+
+
+def draw_layout(layout: Layout, ax=None):
+    """Draws the floor, shelves and stations with matplotlib; returns the axes."""
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 6 * layout.height / layout.width))
+    x0, y0, x1, y1 = layout.bounds
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=1.5, color="black"))
+    for xa, ya, xb, yb in layout.rectangles.tolist():
+        ax.add_patch(Rectangle((xa, ya), xb - xa, yb - ya, color="#8c6d46"))
+    for points, marker, label in ((layout.pick, "s", "pick"), (layout.drop, "D", "drop")):
+        if len(points):
+            ax.scatter(points[:, 0], points[:, 1], marker=marker, s=40, label=label, zorder=3)
+    ax.set_xlim(x0 - 0.05, x1 + 0.05)
+    ax.set_ylim(y0 - 0.05, y1 + 0.05)
+    ax.set_aspect("equal")
+    ax.set_title(layout.name)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=2, frameon=False)
+    return ax

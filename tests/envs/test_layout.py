@@ -1,0 +1,253 @@
+"""Warehouse layouts: rectangles, the generator, MovingAI maps, free-space sampling."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agv_torchrl.envs.layout import (
+    LAYOUTS,
+    Layout,
+    MapFormatError,
+    load_layout,
+    merge_blocked,
+    read_map,
+    rect_gap,
+    sample_free_points,
+    shipped_maps,
+    warehouse,
+    write_map,
+)
+
+TINY = Path(__file__).with_name("maps") / "tiny.map"
+coord = st.floats(-3, 3, allow_nan=False, width=32)
+
+
+def brute_force_gap(point: torch.Tensor, rect: list[float], n: int = 401) -> float:
+    """Distance from ``point`` to a dense set of points of the rectangle (its boundary and inside)."""
+    x0, y0, x1, y1 = rect
+    xs, ys = torch.linspace(x0, x1, n), torch.linspace(y0, y1, n)
+    inside = x0 <= point[0] <= x1 and y0 <= point[1] <= y1
+    if inside:
+        return 0.0
+    boundary = torch.cat(
+        [
+            torch.stack((xs, torch.full_like(xs, y0)), -1),
+            torch.stack((xs, torch.full_like(xs, y1)), -1),
+            torch.stack((torch.full_like(ys, x0), ys), -1),
+            torch.stack((torch.full_like(ys, x1), ys), -1),
+        ]
+    )
+    return float((boundary - point).norm(dim=-1).min())
+
+
+class TestRectGap:
+    @given(px=coord, py=coord, x0=coord, y0=coord, w=st.floats(0.05, 2), h=st.floats(0.05, 2))
+    @settings(max_examples=150, deadline=None)
+    def test_matches_a_brute_force_oracle(self, px, py, x0, y0, w, h):
+        rect = [x0, y0, x0 + w, y0 + h]
+        point = torch.tensor([px, py])
+        gap = float(rect_gap(point.unsqueeze(0), torch.tensor([rect]))[0, 0])
+        # the oracle's sampling of the boundary is finer than max(w, h) / 400
+        assert gap == pytest.approx(brute_force_gap(point, rect), abs=2 * max(w, h) / 400 + 1e-5)
+
+    def test_a_disc_touches_a_rectangle_exactly_at_its_radius(self):
+        box = torch.tensor([[0.0, 0.0, 1.0, 1.0]])
+        corner = torch.tensor([[1.3, 1.4]])  # 0.5 from the corner (1, 1)
+        gap = rect_gap(corner, box)
+        assert torch.allclose(gap, torch.tensor([[0.5]]))
+        assert bool(gap <= 0.5 + 1e-6) and not bool(gap <= 0.49)
+
+    def test_batched_over_points_and_rectangles(self):
+        lay = warehouse(rows=2, cols=2)
+        points = torch.zeros(7, 3, 2)
+        assert rect_gap(points, lay.rectangles).shape == (7, 3, 4)
+
+
+class TestMergeBlocked:
+    @given(
+        rows=st.integers(1, 9),
+        cols=st.integers(1, 9),
+        seed=st.integers(0, 2**16),
+        density=st.floats(0, 1),
+    )
+    @settings(max_examples=60, deadline=None)
+    def test_rectangles_cover_exactly_the_blocked_cells_once(self, rows, cols, seed, density):
+        g = torch.Generator().manual_seed(seed)
+        grid = torch.rand(rows, cols, generator=g) < density
+        cover = torch.zeros(rows, cols, dtype=torch.int64)
+        for r, c, nr, nc in merge_blocked(grid):
+            assert nr >= 1 and nc >= 1
+            cover[r : r + nr, c : c + nc] += 1
+        assert torch.equal(cover, grid.long())  # every blocked cell once, no free cell
+
+    def test_shelf_blocks_become_one_rectangle_each(self):
+        grid = warehouse(rows=3, cols=2).to_grid(0.1)
+        assert len(merge_blocked(grid)) == 6
+
+
+class TestMaps:
+    def test_tiny_map_reads_into_merged_rectangles(self):
+        lay = read_map(TINY, cell_size=0.5)
+        assert (lay.width, lay.height) == (4.0, 3.0)
+        assert len(lay.rectangles) == 3  # the @ block, the T block, the O row
+        # the @ block: rows 1-2, columns 1-2 of a 6-row map centred on the origin
+        assert lay.rectangles[0].tolist() == [-1.5, 0.0, -0.5, 1.0]
+        assert torch.equal(lay.to_grid(0.5), _grid_of(TINY))
+
+    def test_round_trip_through_a_file(self, tmp_path):
+        lay = read_map(TINY, cell_size=0.5)
+        again = read_map(write_map(lay, tmp_path / "again.map", cell_size=0.5), cell_size=0.5)
+        assert torch.equal(again.rectangles, lay.rectangles)
+        assert (again.width, again.height) == (lay.width, lay.height)
+
+    def test_a_generated_warehouse_survives_the_map_format(self, tmp_path):
+        lay = warehouse(rows=2, cols=3)
+        back = read_map(write_map(lay, tmp_path / "w.map", cell_size=0.1), cell_size=0.1)
+        assert torch.allclose(in_order(back.rectangles), in_order(lay.rectangles), atol=1e-5)
+
+    @pytest.mark.parametrize(
+        "text, named",
+        [
+            ("", "ends before its 'type' line"),
+            ("type octile\nwidth 3\nheight 2\nmap\n...\n...\n", "line 2: expected 'height'"),
+            ("type octile\nheight two\nwidth 3\nmap\n", "height must be a positive integer"),
+            ("type octile\nheight 2\nwidth 3\nmap\n...\n", "height 2 but 1 rows"),
+            ("type octile\nheight 2\nwidth 3\nmap\n...\n....\n", "line 6: width 3 but 4 cells"),
+            ("type octile\nheight 2\nwidth 3\nmap\n...\n.x.\n", "column 2: unknown cell 'x'"),
+        ],
+    )
+    def test_malformed_maps_name_the_problem(self, tmp_path, text, named):
+        path = tmp_path / "bad.map"
+        path.write_text(text)
+        with pytest.raises(MapFormatError, match=named.replace("(", r"\(")):
+            read_map(path)
+
+    def test_a_map_without_a_free_cell_is_refused(self, tmp_path):
+        path = tmp_path / "full.map"
+        path.write_text("type octile\nheight 2\nwidth 2\nmap\n@@\nTO\n")
+        with pytest.raises(ValueError, match="no free cell"):
+            read_map(path)
+
+    def test_a_missing_file_is_named(self, tmp_path):
+        with pytest.raises(FileNotFoundError, match="nope.map"):
+            read_map(tmp_path / "nope.map")
+
+
+def in_order(rects: torch.Tensor) -> torch.Tensor:
+    """Rectangles sorted by their lower-left corner (y, then x), rounded to a micrometre."""
+    rounded = (rects * 1e6).round() / 1e6
+    return torch.tensor(sorted(rounded.tolist(), key=lambda r: (r[1], r[0])))
+
+
+def _grid_of(path: Path) -> torch.Tensor:
+    rows = path.read_text().splitlines()[4:]
+    return torch.tensor([[cell in "@OTW" for cell in row] for row in rows])
+
+
+class TestWarehouse:
+    @pytest.mark.parametrize("name", sorted(LAYOUTS))
+    def test_presets_keep_their_aisles_and_stations_free(self, name):
+        lay = load_layout(name)
+        x0, y0, x1, y1 = lay.bounds
+        r = lay.rectangles
+        assert bool((r[:, 0] >= x0).all() and (r[:, 2] <= x1).all())
+        assert bool((r[:, 1] >= y0).all() and (r[:, 3] <= y1).all())
+        # shelf blocks keep at least an aisle (0.5 m) between each other
+        for i in range(len(r)):
+            others = torch.cat((r[:i], r[i + 1 :]))
+            assert float(rect_gap(_corners(r[i : i + 1]), others).min()) >= 0.5 - 1e-5
+        # every station is clear of the shelves by half the corridor
+        stations = torch.cat((lay.pick, lay.drop))
+        assert len(lay.pick) == len(lay.drop) == LAYOUTS[name]["rows"] + 1
+        assert bool((rect_gap(stations, r) >= 0.3 - 1e-5).all())
+
+    @pytest.mark.parametrize(
+        "kwargs, named",
+        [
+            ({"rows": 0}, "rows=0"),
+            ({"cols": 1.5}, "cols=1.5"),
+            ({"aisle_width": -0.1}, "aisle_width=-0.1"),
+            ({"margin": float("nan")}, "margin=nan"),
+        ],
+    )
+    def test_bad_generator_values_are_named(self, kwargs, named):
+        with pytest.raises(ValueError, match=named):
+            warehouse(**kwargs)
+
+
+def _corners(rects: torch.Tensor) -> torch.Tensor:
+    x0, y0, x1, y1 = rects.unbind(-1)
+    return torch.stack(
+        [torch.stack(p, -1) for p in ((x0, y0), (x0, y1), (x1, y0), (x1, y1))], 0
+    ).reshape(-1, 2)
+
+
+class TestLayout:
+    @pytest.mark.parametrize(
+        "kwargs, named",
+        [
+            ({"width": 0.0}, "width=0.0"),
+            ({"rectangles": [[0, 0, 1]]}, r"rectangles: expected shape \[N, 4\]"),
+            ({"rectangles": [[0.5, 0, 0.2, 1]]}, r"rectangles\[0\]"),
+            ({"rectangles": [[0, 0, float("nan"), 1]]}, "must be finite"),
+            ({"pick": [[5.0, 0.0]]}, r"pick\[0\]=\[5.0, 0.0\] lies outside the floor"),
+        ],
+    )
+    def test_bad_values_are_named(self, kwargs, named):
+        args = {"width": 2.0, "height": 2.0, **kwargs}
+        with pytest.raises(ValueError, match=named):
+            Layout(**args)
+
+    def test_load_layout_takes_none_names_paths_and_layouts(self):
+        assert load_layout(None) is None
+        lay = warehouse()
+        assert load_layout(lay) is lay
+        from_path = load_layout(TINY, cell_size=0.5)
+        assert len(from_path.pick) == len(from_path.drop) == 1
+        assert bool((rect_gap(from_path.pick, from_path.rectangles) > 0).all())
+        assert "warehouse_small_grid" in shipped_maps()
+        shipped = load_layout("warehouse_small_grid")
+        generated = load_layout("warehouse_small").rectangles
+        assert torch.allclose(in_order(shipped.rectangles), in_order(generated), atol=1e-5)
+
+    def test_unknown_names_list_what_is_allowed(self):
+        with pytest.raises(ValueError, match="warehouse_small, warehouse_xl"):
+            load_layout("warehouse_tiny")
+
+
+class TestFreePoints:
+    def test_points_never_fall_inside_a_shelf(self):
+        lay = load_layout("warehouse_medium")
+        g = torch.Generator().manual_seed(0)
+        points = sample_free_points(lay, (256, 8), clearance=0.1, generator=g)
+        assert points.shape == (256, 8, 2)
+        assert bool((rect_gap(points, lay.rectangles) >= 0.1).all())
+        x0, y0, x1, y1 = lay.bounds
+        assert bool((points[..., 0] >= x0 + 0.1).all() and (points[..., 1] <= y1 - 0.1).all())
+
+    def test_same_generator_same_points(self):
+        lay = warehouse()
+        a, b = (
+            sample_free_points(
+                lay, (16,), clearance=0.1, generator=torch.Generator().manual_seed(3)
+            )
+            for _ in range(2)
+        )
+        assert torch.equal(a, b)
+
+    def test_no_free_room_is_an_error_that_says_so(self):
+        walled = Layout(2.0, 2.0, rectangles=[[-1.0, -1.0, 1.0, 0.95]])
+        with pytest.raises(ValueError, match="no point clear of the shelves"):
+            sample_free_points(walled, (64,), clearance=0.1, generator=torch.Generator())
+        with pytest.raises(ValueError, match="leaves no room"):
+            sample_free_points(walled, (4,), clearance=1.5, generator=torch.Generator())
+
+    def test_a_layout_replaced_keeps_its_checks(self):
+        with pytest.raises(ValueError, match="outside the floor"):
+            dataclasses.replace(warehouse(), drop=[[100.0, 0.0]])
