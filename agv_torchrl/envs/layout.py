@@ -16,7 +16,8 @@ obstacles and pick and drop stations. Layouts come from
 layout). The geometry is batched torch: :func:`rect_gap` is the exact distance
 from points to rectangles (a disc of radius ``r`` at ``p`` touches rectangle ``j``
 iff ``rect_gap(p)[..., j] <= r``), and :func:`sample_free_points` draws points
-clear of every rectangle. See ``docs/envs/warehouse.md``.
+clear of every rectangle, and :func:`cast_rays` is a batched range sensor
+against boxes, discs and the floor's edges. See ``docs/envs/warehouse.md``.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ __all__ = [
     "LAYOUTS",
     "Layout",
     "MapFormatError",
+    "cast_rays",
     "draw_layout",
     "load_layout",
     "merge_blocked",
@@ -154,6 +156,71 @@ def rect_gap(points: torch.Tensor, rectangles: torch.Tensor) -> torch.Tensor:
     low, high = rectangles[:, :2], rectangles[:, 2:]
     outside = torch.maximum(low - p, p - high).clamp_min(0.0)  # [..., R, 2]
     return torch.linalg.vector_norm(outside, dim=-1)
+
+
+def cast_rays(
+    origins: torch.Tensor,
+    angles: torch.Tensor,
+    *,
+    max_range: float,
+    rectangles: torch.Tensor | None = None,
+    discs: torch.Tensor | None = None,
+    radius: float | torch.Tensor = 0.0,
+    bounds: tuple[float, float, float, float] | None = None,
+) -> torch.Tensor:
+    """Range readings: the distance along each ray to the first thing it meets.
+
+    Args:
+        origins: ``[..., 2]`` ray origins (the AGVs' positions).
+        angles: ``[..., K]`` ray directions (rad, world frame), ``K`` per origin.
+        max_range: the reading of a ray that meets nothing within it.
+        rectangles: ``[R, 4]`` boxes ``(x_min, y_min, x_max, y_max)`` shared by every origin.
+        discs: ``[..., M, 2]`` disc centres per origin (obstacles, other AGVs).
+        radius: the discs' radius, a number or ``[..., M]``.
+        bounds: the floor ``(x_min, y_min, x_max, y_max)``; its edges are walls.
+
+    Returns:
+        ``[..., K]`` distances in ``[0, max_range]``; 0 for a ray that starts
+        inside a box or a disc. Boxes use the slab test, discs the quadratic's
+        smaller root, the floor the exit distance of the ray from the box.
+
+    Examples:
+        >>> box = torch.tensor([[1.0, -0.5, 2.0, 0.5]])
+        >>> cast_rays(torch.zeros(2), torch.tensor([0.0, math.pi]), max_range=5.0, rectangles=box)
+        tensor([1., 5.])
+    """
+    direction = torch.stack((angles.cos(), angles.sin()), -1)  # [..., K, 2]
+    o = origins.unsqueeze(-2)  # [..., 1, 2]
+    reading = torch.full(angles.shape, float(max_range), device=angles.device)
+    # a zero component is replaced by a tiny one of the same sign: the slab bounds stay finite
+    tiny = torch.where(direction >= 0, 1e-12, -1e-12)
+    safe = torch.where(direction.abs() < 1e-12, tiny, direction)
+    if rectangles is not None and len(rectangles):
+        low = (rectangles[:, :2] - o.unsqueeze(-2)) / safe.unsqueeze(-2)  # [..., K, R, 2]
+        high = (rectangles[:, 2:] - o.unsqueeze(-2)) / safe.unsqueeze(-2)
+        t_in = torch.minimum(low, high).amax(-1)
+        t_out = torch.maximum(low, high).amin(-1)
+        hit = t_out >= t_in.clamp_min(0.0)
+        t = torch.where(hit, t_in.clamp_min(0.0), math.inf)
+        reading = torch.minimum(reading, t.amin(-1))
+    if discs is not None and discs.shape[-2]:
+        rel = o.unsqueeze(-2) - discs.unsqueeze(-3)  # [..., 1, M, 2] - centre: origin - c
+        b = (direction.unsqueeze(-2) * rel).sum(-1)  # [..., K, M]
+        r = torch.as_tensor(radius, dtype=rel.dtype, device=rel.device)
+        if r.ndim:
+            r = r.unsqueeze(-2)  # [..., 1, M]
+        c = (rel * rel).sum(-1) - r * r  # [..., 1, M]: < 0 inside
+        disc = b * b - c
+        t = -b - disc.clamp_min(0.0).sqrt()
+        hit = (disc >= 0) & ((c <= 0) | (t >= 0))
+        t = torch.where(c <= 0, 0.0, t)
+        reading = torch.minimum(reading, torch.where(hit, t, math.inf).amin(-1))
+    if bounds is not None:
+        lo = torch.tensor(bounds[:2], dtype=o.dtype, device=o.device)
+        hi = torch.tensor(bounds[2:], dtype=o.dtype, device=o.device)
+        exit_t = torch.maximum((lo - o) / safe, (hi - o) / safe).amin(-1)
+        reading = torch.minimum(reading, exit_t.clamp_min(0.0))
+    return reading
 
 
 def merge_blocked(grid: torch.Tensor) -> list[tuple[int, int, int, int]]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ from agv_torchrl.envs.layout import (
     LAYOUTS,
     Layout,
     MapFormatError,
+    cast_rays,
     load_layout,
     merge_blocked,
     read_map,
@@ -251,3 +253,96 @@ class TestFreePoints:
     def test_a_layout_replaced_keeps_its_checks(self):
         with pytest.raises(ValueError, match="outside the floor"):
             dataclasses.replace(warehouse(), drop=[[100.0, 0.0]])
+
+
+def marched(origin, angle, *, rects, discs, radius, bounds, max_range, step=1e-3):
+    """The first distance along the ray, in ``step`` increments, at which the point is blocked."""
+    t = torch.arange(0, max_range + step, step)
+    points = origin + t[:, None] * torch.tensor([math.cos(angle), math.sin(angle)])
+    blocked = torch.zeros(len(t), dtype=torch.bool)
+    if len(rects):
+        blocked |= (rect_gap(points, rects) <= 0).any(-1)
+    if len(discs):
+        blocked |= (torch.cdist(points, discs) <= radius).any(-1)
+    x0, y0, x1, y1 = bounds
+    blocked |= (points[:, 0] < x0) | (points[:, 0] > x1) | (points[:, 1] < y0) | (points[:, 1] > y1)
+    first = blocked.to(torch.int8).argmax()
+    return float(t[first]) if bool(blocked.any()) else max_range
+
+
+class TestRayCasting:
+    def test_analytic_cases(self):
+        box = torch.tensor([[1.0, -0.5, 2.0, 0.5]])
+        angles = torch.tensor([0.0, math.pi, math.pi / 2, math.atan2(0.5, 1.0)])
+        got = cast_rays(
+            torch.zeros(2), angles, max_range=5.0, rectangles=box, bounds=(-3, -1, 3, 1)
+        )
+        # ahead: the box's face at x = 1; behind: the wall at x = -3; up: the wall at
+        # y = 1; towards the box's corner (1, 0.5): sqrt(1.25)
+        assert torch.allclose(got, torch.tensor([1.0, 3.0, 1.0, math.sqrt(1.25)]), atol=1e-5)
+        disc = cast_rays(
+            torch.zeros(2),
+            torch.tensor([0.0, math.pi]),
+            max_range=5.0,
+            discs=torch.tensor([[2.0, 0.0]]),
+            radius=0.5,
+        )
+        assert torch.allclose(disc, torch.tensor([1.5, 5.0]))
+
+    def test_inside_reads_zero(self):
+        box = torch.tensor([[-1.0, -1.0, 1.0, 1.0]])
+        angles = torch.linspace(0, 2 * math.pi, 9)[:-1]
+        assert cast_rays(torch.zeros(2), angles, max_range=3.0, rectangles=box).eq(0).all()
+        inside_disc = cast_rays(
+            torch.zeros(2), angles, max_range=3.0, discs=torch.zeros(1, 2), radius=0.2
+        )
+        assert inside_disc.eq(0).all()
+
+    @given(
+        ox=st.floats(-1.9, 1.9),
+        oy=st.floats(-1.9, 1.9),
+        angle=st.floats(-math.pi, math.pi),
+        seed=st.integers(0, 2**16),
+    )
+    @settings(max_examples=60, deadline=None)
+    def test_matches_ray_marching(self, ox, oy, angle, seed):
+        g = torch.Generator().manual_seed(seed)
+        corner = torch.rand(3, 2, generator=g) * 3 - 1.5
+        rects = torch.cat((corner, corner + 0.1 + torch.rand(3, 2, generator=g) * 0.6), -1)
+        discs = torch.rand(2, 2, generator=g) * 3 - 1.5
+        bounds = (-2.0, -2.0, 2.0, 2.0)
+        origin = torch.tensor([ox, oy])
+        got = cast_rays(
+            origin,
+            torch.tensor([angle]),
+            max_range=3.0,
+            rectangles=rects,
+            discs=discs,
+            radius=0.15,
+            bounds=bounds,
+        )
+        expected = marched(
+            origin, angle, rects=rects, discs=discs, radius=0.15, bounds=bounds, max_range=3.0
+        )
+        assert float(got[0]) == pytest.approx(expected, abs=2e-3)
+
+    def test_batched_shapes(self):
+        lay = warehouse()
+        g = torch.Generator().manual_seed(0)
+        origins = sample_free_points(lay, (32, 8), clearance=0.1, generator=g)
+        angles = torch.linspace(-math.pi, math.pi, 17)[:-1].expand(32, 8, 16)
+        others = torch.stack([origins.roll(k, dims=1) for k in range(1, 8)], -2)  # [32, 8, 7, 2]
+        got = cast_rays(
+            origins,
+            angles,
+            max_range=2.0,
+            rectangles=lay.rectangles,
+            discs=others,
+            radius=0.07,
+            bounds=lay.bounds,
+        )
+        assert got.shape == (32, 8, 16)
+        assert bool(((got >= 0) & (got <= 2.0)).all())
+        # an AGV clear of the others (none starts inside a shelf) sees some free room
+        clear = (others - origins.unsqueeze(-2)).norm(dim=-1).amin(-1) > 0.07
+        assert bool((got > 0).any(-1)[clear].all())
