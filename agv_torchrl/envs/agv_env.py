@@ -336,7 +336,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self._make_specs()
         self._init_state()
         if seed is None:
-            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+            seed = int(torch.empty((), dtype=torch.int64, device="cpu").random_().item())
         self.set_seed(seed)
 
     # ------------------------------------------------------------------ specs
@@ -477,7 +477,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
-            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+            seed = int(torch.empty((), dtype=torch.int64, device="cpu").random_().item())
         self.rng = torch.Generator(device=self.device).manual_seed(int(seed))
         self._ahead = None  # drawn from the previous stream
 

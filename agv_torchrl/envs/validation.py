@@ -132,10 +132,11 @@ def checked_action_table(
         ...
         ValueError: action_table row 0 = [0.5, nan]: expected finite (speed >= 0, angular velocity) values
     """
+    # checked on the host; the env moves the table to its device
     table = (
-        paper_action_table()
+        paper_action_table(device="cpu")
         if action_table is None
-        else torch.as_tensor(action_table, dtype=torch.float32)
+        else torch.as_tensor(action_table, dtype=torch.float32, device="cpu")
     )
     if table.ndim != 2 or table.shape[-1] != 2 or table.shape[0] < 1:
         raise ValueError(

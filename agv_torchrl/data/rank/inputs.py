@@ -42,7 +42,9 @@ def priority_values(
     priority: Any, n: int, reduce: Callable[[torch.Tensor], torch.Tensor]
 ) -> np.ndarray:
     """``priority`` as ``n`` float64 values: a number is repeated, ``[n, ...]`` is reduced."""
-    p = torch.as_tensor(priority).detach()
+    # numbers and arrays become host tensors (the values go to numpy); tensors stay put
+    p = priority if isinstance(priority, torch.Tensor) else torch.as_tensor(priority, device="cpu")
+    p = p.detach()
     if p.is_complex() or p.dtype == torch.bool:
         raise TypeError(f"priority must be real, got dtype {p.dtype}")
     if p.numel() == 1 and (n != 1 or p.ndim <= 1):

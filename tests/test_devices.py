@@ -1,0 +1,105 @@
+"""Every tensor the package creates names its device (the CPU stand-in for a GPU check).
+
+This machine has no GPU. What breaks first on one is a tensor created without
+``device=``: it lands on the CPU while the rest of the world is on the GPU. A
+torch function mode records every tensor factory called from the package's own
+code without a device, over the env's paths (reset, step, partial resets, the
+shield) and a short training run; there must be none.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+import torch
+from torch.overrides import TorchFunctionMode
+
+from agv_torchrl.config import compose_config
+from agv_torchrl.envs import AGVEnv
+from agv_torchrl.training import Trainer
+
+FACTORIES = {
+    torch.arange,
+    torch.as_tensor,
+    torch.empty,
+    torch.eye,
+    torch.full,
+    torch.linspace,
+    torch.ones,
+    torch.rand,
+    torch.randint,
+    torch.randn,
+    torch.randperm,
+    torch.tensor,
+    torch.triu_indices,
+    torch.zeros,
+}
+
+
+class FactoriesWithoutDevice(TorchFunctionMode):
+    """Records ``file:line factory`` for each factory called without a device from ``where``."""
+
+    def __init__(self, where: str = "/agv_torchrl/") -> None:
+        super().__init__()
+        self.where = where
+        self.calls: set[str] = set()
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        converts = func is torch.as_tensor and args and isinstance(args[0], torch.Tensor)
+        if func in FACTORIES and kwargs.get("device") is None and not converts:
+            caller = sys._getframe(1).f_code.co_filename
+            if self.where in caller:
+                self.calls.add(f"{caller}:{sys._getframe(1).f_lineno} {func.__name__}")
+        return func(*args, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {},
+        {"collision_response": "stop", "action_mask": True, "draw_ahead": False},
+        {"n_agents": 4, "kinematics": "bicycle", "continuous_actions": True},
+        {"categorical_actions": True, "collision_response": "terminate"},
+    ],
+)
+def test_the_env_names_the_device_of_every_tensor_it_creates(variant):
+    mode = FactoriesWithoutDevice()
+    with mode:
+        env = AGVEnv(num_envs=8, n_agents=variant.pop("n_agents", 2), device="cpu", **variant)
+        td = env.reset()
+        for _ in range(40):  # 25-step episodes: partial and full resets
+            _, td = env.step_and_maybe_reset(env.rand_action(td))
+    assert not mode.calls, sorted(mode.calls)
+
+
+def test_training_names_the_device_of_every_tensor_it_creates(tmp_path):
+    cfg = compose_config(
+        [
+            "train.episodes=200",
+            "train.num_envs=100",
+            "train.batch_size=64",
+            "train.learning_starts=64",
+            "train.update_every=25",
+            "train.progress=false",
+            "eval.episodes=4",
+            "eval.final_episodes=8",
+            "buffer.capacity=5000",
+            "logger=none",
+        ]
+    )
+    mode = FactoriesWithoutDevice()
+    with mode:
+        Trainer(cfg, tmp_path / "run").train()
+    assert not mode.calls, sorted(mode.calls)
+
+
+def test_the_check_catches_a_tensor_created_without_a_device():
+    mode = FactoriesWithoutDevice(where="test_devices.py")
+    with mode:
+        torch.zeros(3, device="cpu")
+        torch.as_tensor(torch.ones(2, device="cpu"))  # a conversion keeps its input's device
+        assert not mode.calls
+        torch.zeros(3)
+    assert [call.split()[-1] for call in mode.calls] == ["zeros"]
