@@ -192,6 +192,7 @@ def plot(summary: dict[tuple, dict], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     fleets = sorted({key[0] for key in summary if not key[1].startswith("screen")})
     fig, axes = plt.subplots(1, len(fleets), figsize=(6 * len(fleets), 5.5), squeeze=False)
@@ -220,6 +221,7 @@ def plot(summary: dict[tuple, dict], path: Path) -> None:
         ax.axvline(0.002, color="grey", ls="--", lw=0.8)
         ax.axhline(0.98, color="grey", ls=":", lw=0.8)
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())  # within a decade they overlap
         ax.set_ylim(bottom=max(0.0, ax.get_ylim()[0]), top=1.01)  # coverage is a share
         ax.set_xlabel("collisions per AGV-step (held out, log)")
         ax.set_ylabel("coverage (held out)")
