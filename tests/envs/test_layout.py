@@ -346,3 +346,16 @@ class TestRayCasting:
         # an AGV clear of the others (none starts inside a shelf) sees some free room
         clear = (others - origins.unsqueeze(-2)).norm(dim=-1).amin(-1) > 0.07
         assert bool((got > 0).any(-1)[clear].all())
+
+
+def test_draw_layout_draws_the_floor_every_shelf_and_the_stations():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from agv_torchrl.envs.layout import draw_layout
+
+    lay = warehouse(rows=2, cols=3)
+    ax = draw_layout(lay)
+    assert len(ax.patches) == 1 + len(lay.rectangles)  # the floor's outline, then the shelves
+    assert len(ax.collections) == 2  # pick and drop stations
+    assert ax.get_title() == lay.name
