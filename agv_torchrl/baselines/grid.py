@@ -3,6 +3,8 @@
 :func:`distance_field` is the length of the shortest 8-connected path from every
 cell to the nearest goal cell (Dijkstra with octile steps: 1 cell straight,
 sqrt(2) diagonally, no cutting of a blocked corner), computed once per station.
+:func:`distance_fields` computes many such fields at once in torch (one per goal,
+by relaxation over the grid; the planner's fields, one per goal slot).
 :func:`descend` follows it from a start cell to the goal, one neighbouring cell
 at a time. A planner tracks such a path with the action table; see
 ``docs/envs/warehouse.md``.
@@ -16,7 +18,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["descend", "distance_field"]
+__all__ = ["descend", "distance_field", "distance_fields"]
 
 _STEPS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
 
@@ -123,3 +125,52 @@ def descend(
         r, c = best[1], best[2]
         path.append((r, c))
     return path
+
+
+def distance_fields(
+    grid: torch.Tensor, goals: Sequence[Sequence[int]], cell_size: float = 1.0
+) -> torch.Tensor:
+    """``[G, H, W]``: :func:`distance_field` of each goal cell on its own, all at once.
+
+    Bellman-Ford relaxation over the grid, batched over goals: each sweep lets
+    every cell take the best of its 8 neighbours plus the step (the same moves
+    and corner rule as :func:`distance_field`), until nothing changes; a sweep
+    per cell of the longest shortest path. On the device of ``grid``.
+
+    Examples:
+        >>> grid = torch.zeros(3, 4, dtype=torch.bool)
+        >>> grid[0:2, 1] = True
+        >>> fields = distance_fields(grid, [(0, 0), (2, 3)])
+        >>> fields.shape, fields[0, 0, 2].item(), fields[1, 2, 0].item()
+        (torch.Size([2, 3, 4]), 6.0, 3.0)
+    """
+    if grid.ndim != 2 or grid.dtype != torch.bool:
+        raise ValueError(
+            f"grid: expected a [H, W] bool tensor, got {grid.dtype} {list(grid.shape)}"
+        )
+    if not len(goals):
+        raise ValueError("goals: expected at least one (row, col) cell")
+    cells = [_check_cell(grid, goal, "goal") for goal in goals]
+    rows, cols = grid.shape
+    free = ~grid
+    dist = torch.full((len(cells), rows, cols), math.inf, device=grid.device)
+    index = torch.tensor(cells, device=grid.device).reshape(-1, 2)
+    dist[torch.arange(len(cells), device=grid.device), index[:, 0], index[:, 1]] = 0.0
+    padded_free = torch.nn.functional.pad(free, (1, 1, 1, 1), value=False)
+    moves = []
+    for dr, dc in _STEPS:
+        # the neighbour (r + dr, c + dc) is free, and for a diagonal both cells beside it
+        ok = padded_free[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] & free
+        if dr and dc:
+            ok = ok & padded_free[1 + dr : 1 + dr + rows, 1 : 1 + cols]
+            ok = ok & padded_free[1 : 1 + rows, 1 + dc : 1 + dc + cols]
+        moves.append((dr, dc, ok, math.sqrt(2.0) if dr and dc else 1.0))
+    while True:
+        padded = torch.nn.functional.pad(dist, (1, 1, 1, 1), value=math.inf)
+        best = dist
+        for dr, dc, ok, step in moves:
+            neighbour = padded[:, 1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols]
+            best = torch.minimum(best, torch.where(ok, neighbour + step, math.inf))
+        if torch.equal(best, dist):
+            return dist * cell_size
+        dist = best

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -16,7 +17,9 @@ from agv_torchrl.envs.dynamics import (
     bicycle_step,
     unicycle_step,
 )
+from agv_torchrl.envs.floor import Floor
 from agv_torchrl.envs.info import INFO_KEYS, info_spec  # noqa: F401 (INFO_KEYS: re-exported)
+from agv_torchrl.envs.layout import Layout, load_layout
 from agv_torchrl.envs.rewards import RewardWeights, agv_reward
 from agv_torchrl.envs.scenario import sample_agents, sample_obstacles
 from agv_torchrl.envs.shield import safe_action_mask_of
@@ -35,6 +38,13 @@ from agv_torchrl.envs.world import World
 
 #: what a collision does to the AGV (``AGVEnv(collision_response=...)``)
 COLLISION_RESPONSES = ("none", "stop", "terminate")
+#: what the AGVs do (``AGVEnv(tasks=...)``)
+TASKS = ("single", "lifelong")
+
+
+#: per observed neighbour (layouts): ego x, ego y, distance, cos and sin of its
+#: heading relative to the AGV's, its speed, and whether it is within the sensor's range
+NEIGHBOUR_FEATURES = 7
 
 
 class AGVEnv(VmasCompatMixin, EnvBase):
@@ -131,6 +141,25 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         proximity_weight: weight of the pre-collision penalty (Eq. 12).
         pre_collision_radius: distance under which the pre-collision penalty
             applies (Eq. 12; see :class:`~agv_torchrl.envs.rewards.RewardWeights`).
+        layout: the floor. ``None`` (default) is the open arena of the paper;
+            otherwise a warehouse: a shipped layout's name
+            (:data:`~agv_torchrl.envs.layout.LAYOUTS` or a shipped ``.map``), a path
+            to a MovingAI ``.map`` file, or a :class:`~agv_torchrl.envs.layout.Layout`.
+            With a layout the floor's edges are walls, its shelves are rectangular
+            obstacles, AGVs start on distinct free slots, targets are goal slots at
+            the stations, and the observation is the local one (target, range
+            sensor, nearest AGVs) whose size does not grow with the fleet;
+            ``arena_size`` and the target-distance rules do not apply
+            (``docs/envs/warehouse.md``).
+        tasks: ``"single"`` (one target per AGV; the episode ends as without a
+            layout) or ``"lifelong"`` (needs a layout: on arrival an AGV gets its
+            next goal, a pick station then a drop station, and counts a completed
+            task at each drop; episodes last ``max_steps``).
+        n_rays: range-sensor rays per AGV, evenly spaced around it (layouts only).
+        sensor_range: how far rays and the nearest-AGV entries reach (m).
+        n_neighbours: how many nearest AGVs each AGV observes (layouts only).
+        station_radius: the free slots within this distance of a station are
+            its goal slots (layouts only).
         terminate_on_completion: end the episode (``terminated``) once every AGV
             has reached its target; with ``False`` every episode lasts
             ``max_steps`` steps (parked AGVs wait), which keeps batched worlds in
@@ -201,6 +230,12 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         collision_response: str = "none",
         proximity_weight: float = 1.0,
         pre_collision_radius: float = 0.15,
+        layout: str | Path | Layout | None = None,
+        tasks: str = "single",
+        n_rays: int = 16,
+        sensor_range: float = 1.0,
+        n_neighbours: int = 4,
+        station_radius: float = 0.35,
         terminate_on_completion: bool = True,
         action_mask: bool = False,
         validate_actions: bool = True,
@@ -214,6 +249,21 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         check_int("n_obstacles", n_obstacles, 0)
         check_int("n_moving_obstacles", n_moving_obstacles, 0)
         check_int("max_steps", max_steps, 1)
+        check_int("n_rays", n_rays, 0)
+        check_int("n_neighbours", n_neighbours, 0)
+        if tasks not in TASKS:
+            raise ValueError(f"tasks={tasks!r}: expected one of {TASKS}")
+        floor_layout = load_layout(layout)
+        if floor_layout is None and tasks == "lifelong":
+            raise ValueError(
+                "tasks='lifelong' needs a layout: the tasks go between its pick and drop "
+                "stations (e.g. layout='warehouse_small')"
+            )
+        if floor_layout is not None and n_moving_obstacles:
+            raise ValueError(
+                f"n_moving_obstacles={n_moving_obstacles!r} with layout={floor_layout.name!r}: "
+                "moving obstacles bounce off the open arena's walls only; use 0 with a layout"
+            )
         if kinematics not in KINEMATICS:
             raise ValueError(f"kinematics={kinematics!r}: expected one of {KINEMATICS}")
         if collision_response not in COLLISION_RESPONSES:
@@ -235,6 +285,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             ("wheelbase", wheelbase),
             ("max_steering", max_steering),
             ("max_target_bearing", max_target_bearing),
+            ("sensor_range", sensor_range),
+            ("station_radius", station_radius),
         ):
             check_positive(name, value)
         for name, value in (
@@ -300,6 +352,31 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self.wheelbase = float(wheelbase)
         self.max_steering = float(max_steering)
         self.validate_actions = validate_actions
+        self.tasks = tasks
+        self.n_rays = n_rays
+        self.sensor_range = float(sensor_range)
+        self.n_neighbours = n_neighbours
+        self.floor = (
+            None
+            if floor_layout is None
+            else Floor(
+                floor_layout,
+                clearance=1.5 * self.collision_distance,
+                spacing=max(float(min_separation), 2 * self.agent_collision_distance),
+                sensor_range=self.sensor_range,
+                station_radius=float(station_radius),
+                device=device,
+            )
+        )
+        self.layout = floor_layout
+        if self.floor is not None:
+            # drawn here so that a fleet the floor cannot hold fails now, naming it
+            probe = torch.Generator(device=device).manual_seed(0)
+            self.floor.draw_starts(1, n_agents + n_obstacles, probe)
+            if tasks == "single":
+                self.floor.draw_station_goals(1, n_agents, probe)
+            # the rays' directions in the AGV's frame, evenly spaced from straight ahead
+            self._ray_offsets = torch.arange(n_rays, device=device) * (2 * math.pi / max(n_rays, 1))
         self.draw_ahead = bool(draw_ahead)
         self._ahead: dict[str, torch.Tensor] | None = None  # worlds drawn ahead, see _take
         self._ahead_used = 0
@@ -361,12 +438,15 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             >>> sorted(AGVEnv(num_envs=1).render_options)
             ['arena_size', 'collision_distance', 'goal_radius', 'n_moving_obstacles']
         """
-        return {
+        options = {
             "arena_size": self.arena_size,
             "goal_radius": self.goal_radius,
             "collision_distance": self.collision_distance,
             "n_moving_obstacles": self.n_moving_obstacles,
         }
+        if self.layout is not None:
+            options["layout"] = self.layout
+        return options
 
     def observation_layout(self) -> dict[str, slice]:
         """Where each part of ``("agents", "observation")`` lies in its last dimension.
@@ -378,13 +458,23 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             (slice(5, 8, None), slice(8, 17, None), slice(17, 20, None), slice(20, 21, None))
         """
         own = 5 if self.kinematics == "unicycle" else 6
-        sizes = {
-            "own": own,
-            "target": 3,
-            "obstacles": 3 * self.n_observed_obstacles,
-            "agents": 3 * (self.n_agents - 1),
-            "parked": 1,
-        }
+        if self.floor is None:
+            sizes = {
+                "own": own,
+                "target": 3,
+                "obstacles": 3 * self.n_observed_obstacles,
+                "agents": 3 * (self.n_agents - 1),
+                "parked": 1,
+            }
+        else:  # the local observation: nothing in it grows with the fleet
+            sizes = {
+                "own": own - 2,  # no world position: the same policy serves any layout
+                "target": 3,
+                "obstacles": 3 * self.n_observed_obstacles,
+                "rays": self.n_rays,
+                "neighbours": NEIGHBOUR_FEATURES * self.n_neighbours,
+                "carrying" if self.tasks == "lifelong" else "parked": 1,
+            }
         if self.collision_response != "none":
             sizes["stopped"] = 1
         layout, start = {}, 0
@@ -413,7 +503,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self.observation_spec = Composite(
             agents=Composite(
                 observation=Unbounded((B, n, self.obs_dim), device=dev),
-                info=info_spec(B, n, dev),
+                info=info_spec(B, n, dev, tasks=self.floor is not None),
                 shape=(B, n),
             ),
             obstacles=Composite(position=Unbounded((B, M, 2), device=dev), shape=(B, M)),
@@ -454,7 +544,13 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             ep_collisions=z(B, n),
             ep_reward=z(B, n),
             distance=z(B, n),
+            station=z(B, n, dtype=torch.int64),
+            pick=z(B, n, dtype=torch.int64),
+            drop=z(B, n, dtype=torch.int64),
+            stage=z(B, n, dtype=torch.bool),
+            tasks_done=z(B, n),
         )
+        self._cleared = World.CLEARED + (("stage", "tasks_done") if self.floor is not None else ())
         # constants of the step, made once
         # collision distance of each body an AGV sees: the M obstacles, then the n - 1 AGVs
         self._body_radius = torch.tensor(
@@ -541,7 +637,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         for name, value in drawn.items():  # out of place: see World
             current = getattr(w, name)
             setattr(w, name, value if worlds is None else current.index_put((worlds,), value))
-        for name in World.CLEARED:
+        for name in self._cleared:
             current = getattr(w, name)
             cleared = (
                 torch.zeros_like(current) if worlds is None else current.index_fill(0, worlds, 0)
@@ -557,6 +653,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
 
     def _draw(self, count: int) -> dict[str, torch.Tensor]:
         """Draws ``count`` worlds: the AGVs' poses and targets, the obstacles."""
+        if self.floor is not None:
+            return self._draw_on_floor(count)
         gen, dev = self.rng, self.device
         start, heading, target = sample_agents(
             count, self.n_agents, generator=gen, device=dev, **self._spawn
@@ -589,6 +687,48 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             "obstacle_vel": torch.cat((torch.zeros_like(static), velocity), dim=1),
         }
 
+    def _draw_on_floor(self, count: int) -> dict[str, torch.Tensor]:
+        """Draws ``count`` worlds of a layout: starts and obstacles on free slots, station goals."""
+        gen, dev, floor, n = self.rng, self.device, self.floor, self.n_agents
+        points = floor.draw_starts(count, n + self.n_obstacles, gen)
+        start, static = points[:, :n], points[:, n:]
+        heading = (torch.rand(count, n, generator=gen, device=dev) * 2 - 1) * math.pi
+        if self.tasks == "single":
+            target, station = floor.draw_station_goals(count, n, gen)
+            pick = drop = station
+        else:
+            pick = torch.randint(0, floor.n_pick, (count, n), generator=gen, device=dev)
+            drop = torch.randint(
+                floor.n_pick, floor.n_stations, (count, n), generator=gen, device=dev
+            )
+            station = pick
+            target = floor.goal_at(pick, torch.rand(count, n, generator=gen, device=dev))
+        return {
+            "pos": start,
+            "heading": heading,
+            "target": target,
+            "obstacles": static,
+            "obstacle_vel": torch.zeros_like(static),
+            "station": station,
+            "pick": pick,
+            "drop": drop,
+        }
+
+    def _next_tasks(self, arrived: torch.Tensor) -> None:
+        """Lifelong tasks: an AGV that arrived at a pick goes to its drop; at a drop, to a new task."""
+        w, floor, gen, dev = self._world, self.floor, self.rng, self.device
+        shape = w.stage.shape
+        finished = arrived & w.stage
+        w.tasks_done = w.tasks_done + finished
+        new_pick = torch.randint(0, floor.n_pick, shape, generator=gen, device=dev)
+        new_drop = torch.randint(floor.n_pick, floor.n_stations, shape, generator=gen, device=dev)
+        w.pick = torch.where(finished, new_pick, w.pick)
+        w.drop = torch.where(finished, new_drop, w.drop)
+        w.stage = w.stage ^ arrived
+        w.station = torch.where(w.stage, w.drop, w.pick)
+        goal = floor.goal_at(w.station, torch.rand(shape, generator=gen, device=dev))
+        w.target = torch.where(arrived.unsqueeze(-1), goal, w.target)
+
     # ------------------------------------------------------------------- step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         w = self._world
@@ -615,13 +755,21 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         rel, dist = self._relative()
         distance = dist[..., 0]
         arrived = (distance <= self.goal_radius) & ~parked
-        w.reached = parked | arrived
+        lifelong = self.tasks == "lifelong"
+        if lifelong:  # nothing parks: an arrival hands the AGV its next goal (below)
+            arrived = arrived & ~stopped
+        else:
+            w.reached = parked | arrived
         if dist.shape[-1] > 1:
             gaps = dist[..., 1:]  # to every obstacle and every other AGV
             w.collided = (gaps <= self._body_radius).any(-1)
             nearest_body = gaps.amin(-1)
         else:  # nothing to collide with: one AGV and no obstacles
             w.collided, nearest_body = self._no_collision, self._no_body
+        if self.floor is not None:  # shelves and walls: the distance to their surface
+            static = self.floor.static_gap(w.pos)
+            w.collided = w.collided | (static <= self.collision_distance)
+            nearest_body = torch.minimum(nearest_body, static)
         if self.collision_response != "none":
             # a halted AGV's collision counts once; an arrival wins over a collision
             w.collided = w.collided & ~stopped
@@ -640,6 +788,9 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         w.ep_steps = w.ep_steps + 1
         w.ep_collisions = w.ep_collisions + w.collided
         w.ep_reward = w.ep_reward + reward
+        if lifelong:
+            self._next_tasks(arrived)
+            rel, dist = self._relative()  # to the new goals
         ended = w.reached | w.stopped if self.collision_response == "terminate" else w.reached
         terminated = ended.all(dim=-1, keepdim=True)
         if not self.terminate_on_completion:
@@ -690,6 +841,63 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         rel = torch.cat(points, 2) - pos.unsqueeze(2)
         return rel, (rel * rel.conj()).real.sqrt()
 
+    def _local_view(
+        self, rel: torch.Tensor, dist: torch.Tensor, unit: torch.Tensor
+    ) -> torch.Tensor:
+        """The target, obstacles, rays and nearest AGVs of the local observation ``[B, n, *]``."""
+        w, M, k = self._world, self._world.obstacles.shape[1], self.n_observed_obstacles
+        B, n = self.num_envs, self.n_agents
+        turn = unit.conj().unsqueeze(-1)  # rotates world offsets into each AGV's frame
+        parts = []
+        index = [self._target_index]
+        if M:  # the k nearest obstacles, nearest first
+            index.append(dist[..., 1 : 1 + M].argsort(dim=-1)[..., :k] + 1)
+        index = torch.cat(index, -1)
+        seen = rel.gather(-1, index) * turn
+        parts.append(torch.stack((seen.real, seen.imag, dist.gather(-1, index)), -1).flatten(2))
+        discs = [torch.view_as_real(rel[..., 1 : 1 + M] + torch.view_as_complex(w.pos)[..., None])]
+        radii = [torch.full((M,), self.collision_distance, device=self.device)]
+        kk = min(self.n_neighbours, n - 1)
+        neighbours = torch.zeros(B, n, NEIGHBOUR_FEATURES * self.n_neighbours, device=self.device)
+        if kk:
+            d, j = dist[..., 1 + M :].topk(kk, dim=-1, largest=False)  # [B, n, kk]
+            near = rel[..., 1 + M :].gather(-1, j)
+            other = self._others.expand(B, n, n - 1).gather(-1, j).flatten(1)  # [B, n * kk]
+            relative = torch.polar(
+                torch.ones_like(d), w.heading.gather(1, other).view(B, n, kk) - w.heading[..., None]
+            )
+            speed = w.speed.gather(1, other).view(B, n, kk)
+            present = (d <= self.sensor_range).to(d.dtype)
+            local = near * turn
+            feats = torch.stack(
+                (
+                    local.real,
+                    local.imag,
+                    d,
+                    relative.real,
+                    relative.imag,
+                    speed,
+                    torch.ones_like(d),
+                ),
+                -1,
+            ) * present.unsqueeze(-1)
+            neighbours[..., : NEIGHBOUR_FEATURES * kk] = feats.flatten(2)
+            discs.append(torch.view_as_real(near + torch.view_as_complex(w.pos)[..., None]))
+            radii.append(torch.full((kk,), self.agent_collision_distance, device=self.device))
+        if self.n_rays:
+            angles = w.heading.unsqueeze(-1) + self._ray_offsets
+            parts.append(
+                self.floor.rays(
+                    w.pos,
+                    angles,
+                    max_range=self.sensor_range,
+                    discs=torch.cat(discs, -2),
+                    radius=torch.cat(radii),
+                )
+            )
+        parts.append(neighbours)
+        return torch.cat(parts, -1)
+
     def _observe(
         self,
         rel: torch.Tensor,
@@ -705,16 +913,21 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         own = [w.pos, torch.view_as_real(unit), w.speed.unsqueeze(-1)]
         if self.kinematics == "bicycle":
             own.append(w.steering.unsqueeze(-1))
-        seen_rel, seen_dist = rel, dist
-        if M > 1 or k < M:  # the k nearest obstacles, nearest first
-            order = dist[..., 1 : 1 + M].argsort(dim=-1)[..., :k] + 1
-            index = torch.cat((self._target_index, order, self._agent_index), -1)
-            seen_rel, seen_dist = rel.gather(-1, index), dist.gather(-1, index)
-        # rotating by -heading (Eq. 2, 4 and 6) is a product with conj(unit)
-        local = seen_rel * unit.conj().unsqueeze(-1)
-        bodies = torch.stack((local.real, local.imag, seen_dist), -1).flatten(2)
         parked = w.reached.unsqueeze(-1).to(w.pos.dtype)
-        flags = [parked]
+        if self.floor is None:
+            seen_rel, seen_dist = rel, dist
+            if M > 1 or k < M:  # the k nearest obstacles, nearest first
+                order = dist[..., 1 : 1 + M].argsort(dim=-1)[..., :k] + 1
+                index = torch.cat((self._target_index, order, self._agent_index), -1)
+                seen_rel, seen_dist = rel.gather(-1, index), dist.gather(-1, index)
+            # rotating by -heading (Eq. 2, 4 and 6) is a product with conj(unit)
+            local = seen_rel * unit.conj().unsqueeze(-1)
+            bodies = torch.stack((local.real, local.imag, seen_dist), -1).flatten(2)
+            flags = [parked]
+        else:
+            own = own[1:]  # no world position
+            bodies = self._local_view(rel, dist, unit)
+            flags = [w.stage.unsqueeze(-1).to(parked.dtype) if self.tasks == "lifelong" else parked]
         if self.collision_response != "none":
             flags.append(w.stopped.unsqueeze(-1).to(parked.dtype))
         observation = torch.cat((*own, bodies, *flags), -1)
@@ -736,6 +949,15 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 "episode_collisions": w.ep_collisions,
                 "episode_reward": w.ep_reward,
                 "episode_steps": w.ep_steps,
+                **(
+                    {
+                        "tasks_completed": w.tasks_done,
+                        "task_stage": w.stage.to(parked.dtype),
+                        "station": w.station.to(parked.dtype),
+                    }
+                    if self.floor is not None
+                    else {}
+                ),
             },
             batch_size=agent_size,
             device=dev,

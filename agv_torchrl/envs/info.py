@@ -31,10 +31,15 @@ INFO_KEYS = (
     "episode_steps",
 )
 
+#: the entries a warehouse world (``AGVEnv(layout=...)``) adds: the tasks completed this
+#: episode (a counter), whether the AGV carries a load to its drop station (lifelong
+#: tasks: a flag), and the index of its target's station (pick stations first)
+TASK_INFO_KEYS = ("tasks_completed", "task_stage", "station")
+
 #: flags: ``1.0`` (true) or ``0.0`` (false) in the env, ``bool`` in the NumPy faces
-FLAG_KEYS = ("collided", "reached", "stopped")
+FLAG_KEYS = ("collided", "reached", "stopped", "task_stage")
 #: counters: whole numbers in the env, ``int64`` in the NumPy faces
-COUNT_KEYS = ("episode_collisions", "episode_steps")
+COUNT_KEYS = ("episode_collisions", "episode_steps", "tasks_completed", "station")
 
 _NUMPY_DTYPES = {
     **dict.fromkeys(FLAG_KEYS, np.bool_),
@@ -42,8 +47,12 @@ _NUMPY_DTYPES = {
 }
 
 
-def info_spec(num_envs: int, n_agents: int, device: torch.device) -> Composite:
+def info_spec(
+    num_envs: int, n_agents: int, device: torch.device, *, tasks: bool = False
+) -> Composite:
     """The spec of ``("agents", "info")``, ``[num_envs, n_agents]``, all ``float32``.
+
+    ``tasks=True`` adds :data:`TASK_INFO_KEYS` (a world with a layout).
 
     Examples:
         >>> spec = info_spec(4, 2, torch.device("cpu"))
@@ -54,7 +63,7 @@ def info_spec(num_envs: int, n_agents: int, device: torch.device) -> Composite:
     """
     B, n, dev = num_envs, n_agents, device
     flag = Bounded(0.0, 1.0, shape=(B, n), device=dev)
-    return Composite(
+    spec = Composite(
         position=Unbounded((B, n, 2), device=dev),
         heading=Unbounded((B, n), device=dev),
         speed=Unbounded((B, n), device=dev),
@@ -68,6 +77,11 @@ def info_spec(num_envs: int, n_agents: int, device: torch.device) -> Composite:
         episode_steps=Unbounded((B, n), device=dev),
         shape=(B, n),
     )
+    if tasks:
+        spec["tasks_completed"] = Unbounded((B, n), device=dev)
+        spec["task_stage"] = flag.clone()
+        spec["station"] = Unbounded((B, n), device=dev)
+    return spec
 
 
 def info_to_numpy(info: TensorDictBase) -> dict[str, np.ndarray]:

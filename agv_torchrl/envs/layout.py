@@ -144,6 +144,8 @@ def _rounded(values: torch.Tensor) -> list[float]:
 def rect_gap(points: torch.Tensor, rectangles: torch.Tensor) -> torch.Tensor:
     """Euclidean distance from each point ``[..., 2]`` to each rectangle ``[R, 4]``: ``[..., R]``.
 
+    ``rectangles`` may also be ``[..., R, 4]``: rectangles of each point's own.
+
     Zero inside a rectangle and on its boundary. A disc of radius ``r`` centred
     at a point overlaps rectangle ``j`` exactly when ``gap[..., j] <= r``.
 
@@ -153,7 +155,7 @@ def rect_gap(points: torch.Tensor, rectangles: torch.Tensor) -> torch.Tensor:
         tensor([0., 1., 5.])
     """
     p = points.unsqueeze(-2)  # [..., 1, 2]
-    low, high = rectangles[:, :2], rectangles[:, 2:]
+    low, high = rectangles[..., :2], rectangles[..., 2:]
     outside = torch.maximum(low - p, p - high).clamp_min(0.0)  # [..., R, 2]
     return torch.linalg.vector_norm(outside, dim=-1)
 
@@ -174,7 +176,8 @@ def cast_rays(
         origins: ``[..., 2]`` ray origins (the AGVs' positions).
         angles: ``[..., K]`` ray directions (rad, world frame), ``K`` per origin.
         max_range: the reading of a ray that meets nothing within it.
-        rectangles: ``[R, 4]`` boxes ``(x_min, y_min, x_max, y_max)`` shared by every origin.
+        rectangles: ``[R, 4]`` boxes ``(x_min, y_min, x_max, y_max)`` shared by every origin,
+            or ``[..., R, 4]``: boxes of each origin's own.
         discs: ``[..., M, 2]`` disc centres per origin (obstacles, other AGVs).
         radius: the discs' radius, a number or ``[..., M]``.
         bounds: the floor ``(x_min, y_min, x_max, y_max)``; its edges are walls.
@@ -195,9 +198,10 @@ def cast_rays(
     # a zero component is replaced by a tiny one of the same sign: the slab bounds stay finite
     tiny = torch.where(direction >= 0, 1e-12, -1e-12)
     safe = torch.where(direction.abs() < 1e-12, tiny, direction)
-    if rectangles is not None and len(rectangles):
-        low = (rectangles[:, :2] - o.unsqueeze(-2)) / safe.unsqueeze(-2)  # [..., K, R, 2]
-        high = (rectangles[:, 2:] - o.unsqueeze(-2)) / safe.unsqueeze(-2)
+    if rectangles is not None and rectangles.shape[-2]:
+        boxes = rectangles if rectangles.ndim == 2 else rectangles.unsqueeze(-3)  # [..., 1, R, 4]
+        low = (boxes[..., :2] - o.unsqueeze(-2)) / safe.unsqueeze(-2)  # [..., K, R, 2]
+        high = (boxes[..., 2:] - o.unsqueeze(-2)) / safe.unsqueeze(-2)
         t_in = torch.minimum(low, high).amax(-1)
         t_out = torch.maximum(low, high).amin(-1)
         hit = t_out >= t_in.clamp_min(0.0)

@@ -30,6 +30,12 @@ RUNTIME_ARGUMENTS = (
 )
 
 
+#: scenario arguments whose Python type a config cannot hold, and the type it holds
+#: instead: a layout is named in a config (a shipped layout or a ``.map`` path), while
+#: Python code may also pass a ``Layout`` object
+CONFIG_TYPES = {"layout": typing.Optional[str]}  # noqa: UP045 (a runtime type for OmegaConf)
+
+
 def scenario_fields(env_cls: type[AGVEnv] = AGVEnv) -> list[tuple[str, type, dataclasses.Field]]:
     """``(name, type, field)`` of every keyword argument of ``env_cls`` that is a scenario parameter.
 
@@ -43,7 +49,8 @@ def scenario_fields(env_cls: type[AGVEnv] = AGVEnv) -> list[tuple[str, type, dat
     for name, param in inspect.signature(env_cls.__init__).parameters.items():
         if name == "self" or name in RUNTIME_ARGUMENTS or param.kind != param.KEYWORD_ONLY:
             continue
-        fields.append((name, hints[name], dataclasses.field(default=param.default)))
+        kind = CONFIG_TYPES.get(name, hints[name])
+        fields.append((name, kind, dataclasses.field(default=param.default)))
     return fields
 
 

@@ -1,5 +1,10 @@
 """RGB frames of one world (AGVs with heading, targets, obstacles, trails) and GIFs.
 
+A world with a layout (``AGVEnv(layout=...)``: pass ``**env.render_options``) is
+drawn on its floor: shelves, pick (squares) and drop (diamonds) stations, the
+AGVs in collision ringed in red, and the step and the tasks completed written
+on the frame, whose height follows the floor's aspect.
+
 Frames are drawn from the ground truth a rollout carries (``("agents", "info")``
 and ``("obstacles", "position")``), so any rollout or collector batch can be
 rendered after the fact (:func:`render_frames`); :func:`render_state` draws one
@@ -15,6 +20,8 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 from tensordict import TensorDictBase
+
+from agv_torchrl.envs.layout import Layout
 
 _COLORS = [
     (31, 119, 180),
@@ -37,6 +44,7 @@ def render_frames(
     collision_distance: float = 0.07,
     n_moving_obstacles: int = 0,
     size: int = 256,
+    layout: Layout | None = None,
 ) -> list[np.ndarray]:
     """Renders the time steps of one world of a rollout ``[..., T]`` as RGB frames.
 
@@ -48,7 +56,8 @@ def render_frames(
         goal_radius: radius of the drawn targets (pass the env's).
         collision_distance: radius of the drawn obstacles (pass the env's).
         n_moving_obstacles: the last ones of the obstacle list are drawn hollow.
-        size: frame width and height in pixels.
+        size: frame width and height in pixels (with a layout: the width).
+        layout: the env's layout (``env.render_options`` has it), or ``None``.
 
     Returns:
         ``T + 1`` frames (the initial state, then one per step), ``uint8 [size, size, 3]``.
@@ -83,6 +92,13 @@ def render_frames(
         (first["obstacles", "position"][None], rollout["next", "obstacles", "position"])
     ).cpu()
     done = rollout["next", "done"].squeeze(-1).cpu()
+    marks = {}
+    if layout is not None:
+        info = rollout["next", "agents", "info"]
+        marks = {
+            key: torch.cat((first["agents", "info", key][None], info[key])).cpu()
+            for key in ("collided", "tasks_completed", "episode_steps")
+        }
 
     frames = []
     start = 0
@@ -99,6 +115,8 @@ def render_frames(
                 collision_distance=collision_distance,
                 n_moving_obstacles=n_moving_obstacles,
                 size=size,
+                layout=layout,
+                **{key: value[t] for key, value in marks.items()},
             )
         )
         if t >= 1 and bool(done[t - 1]):
@@ -115,6 +133,7 @@ def render_state(
     collision_distance: float = 0.07,
     n_moving_obstacles: int = 0,
     size: int = 256,
+    layout: Layout | None = None,
 ) -> np.ndarray:
     """Renders one state of one world as an RGB frame (as :func:`render_frames`, without trails).
 
@@ -127,10 +146,11 @@ def render_state(
         goal_radius: radius of the drawn targets.
         collision_distance: radius of the drawn obstacles.
         n_moving_obstacles: the last ones of the obstacle list are drawn hollow.
-        size: frame width and height in pixels.
+        size: frame width and height in pixels (with a layout: the width).
+        layout: the env's layout, or ``None`` (the open arena).
 
     Returns:
-        ``uint8 [size, size, 3]``.
+        ``uint8 [size, size, 3]`` (with a layout, ``[height, size, 3]``).
 
     Examples:
         >>> from agv_torchrl.envs import AGVEnv
@@ -147,6 +167,9 @@ def render_state(
         )
     info = state["agents", "info"]
     position = info["position"].cpu()
+    marks = {}
+    if layout is not None:
+        marks = {k: info[k].cpu() for k in ("collided", "tasks_completed", "episode_steps")}
     return _draw(
         position[None],
         info["heading"].cpu(),
@@ -158,6 +181,8 @@ def render_state(
         collision_distance=collision_distance,
         n_moving_obstacles=n_moving_obstacles,
         size=size,
+        layout=layout,
+        **marks,
     )
 
 
@@ -173,15 +198,36 @@ def _draw(
     collision_distance: float,
     n_moving_obstacles: int,
     size: int,
+    layout: Layout | None = None,
+    collided: torch.Tensor | None = None,
+    tasks_completed: torch.Tensor | None = None,
+    episode_steps: torch.Tensor | None = None,
 ) -> np.ndarray:
     """One frame: ``trail`` ``[T, n, 2]`` ends at the current positions; the rest is now."""
-    scale = size / (2 * arena_size)
+    if layout is None:
+        x0, y0, x1, y1 = -arena_size, -arena_size, arena_size, arena_size
+    else:
+        x0, y0, x1, y1 = layout.bounds
+    scale = size / (x1 - x0)
+    height = size if layout is None else max(1, round((y1 - y0) * scale))
 
     def px(point) -> tuple[float, float]:
-        return (float(point[0]) + arena_size) * scale, (arena_size - float(point[1])) * scale
+        return (float(point[0]) - x0) * scale, (y1 - float(point[1])) * scale
 
-    image = Image.new("RGB", (size, size), (250, 250, 250))
+    image = Image.new("RGB", (size, height), (250, 250, 250))
     draw = ImageDraw.Draw(image)
+    if layout is not None:
+        for xa, ya, xb, yb in layout.rectangles.tolist():
+            (pa, qa), (pb, qb) = px((xa, yb)), px((xb, ya))
+            draw.rectangle((pa, qa, pb, qb), fill=(140, 109, 70))
+        half = max(0.06 * scale, 3)
+        for station in layout.pick.tolist():
+            x, y = px(station)
+            draw.rectangle((x - half, y - half, x + half, y + half), outline=(0, 120, 200), width=2)
+        for station in layout.drop.tolist():
+            x, y = px(station)
+            diamond = [(x, y - half), (x + half, y), (x, y + half), (x - half, y)]
+            draw.polygon(diamond, outline=(200, 60, 0), width=2)
     n_obs = obstacles.shape[0]
     r_obs = max(collision_distance * scale, 2)
     for j in range(n_obs):
@@ -206,6 +252,13 @@ def _draw(
         draw.ellipse((x - r, y - r, x + r, y + r), fill=color if not reached[i] else (0, 200, 0))
         h = float(heading[i])
         draw.line((x, y, x + 2 * r * math.cos(h), y - 2 * r * math.sin(h)), fill=(0, 0, 0), width=2)
+        if collided is not None and bool(collided[i]):
+            ring = r + 2
+            draw.ellipse((x - ring, y - ring, x + ring, y + ring), outline=(220, 0, 0), width=2)
+    if layout is not None and episode_steps is not None:
+        step = int(episode_steps.max()) if episode_steps.numel() else 0
+        done = int(tasks_completed.sum()) if tasks_completed is not None else 0
+        draw.text((4, 2), f"step {step}  tasks {done}", fill=(0, 0, 0))
     return np.asarray(image)
 
 

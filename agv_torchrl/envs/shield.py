@@ -4,7 +4,8 @@ For every AGV and every action ``a`` of the table, the next pose is predicted
 with the env's own motion model; the action is *safe* when that pose keeps
 more than the collision distance from
 
-* every static obstacle (exact: they do not move),
+* every static obstacle (exact: they do not move), and with a layout every
+  shelf and the floor's walls (exact: the distance to their surface),
 * every moving obstacle at its next position (``position + velocity dt``: a
   bounce off the arena wall within the step is not predicted),
 * every other AGV at its predicted next position (its current speed along its
@@ -35,6 +36,7 @@ from agv_torchrl.envs.dynamics import bicycle_step, unicycle_step
 
 if TYPE_CHECKING:
     from agv_torchrl.envs.agv_env import AGVEnv
+    from agv_torchrl.envs.floor import Floor
 
 
 def safe_action_mask_of(env: AGVEnv) -> torch.Tensor:
@@ -66,6 +68,7 @@ def safe_action_mask_of(env: AGVEnv) -> torch.Tensor:
         steering=w.steering,
         wheelbase=env.wheelbase,
         max_steering=env.max_steering,
+        floor=env.floor,
     )
 
 
@@ -86,6 +89,7 @@ def safe_action_mask(
     steering: torch.Tensor | None = None,
     wheelbase: float = 0.25,
     max_steering: float = 0.785,
+    floor: Floor | None = None,
 ) -> torch.Tensor:
     """``[B, n, A]`` bool: the actions whose next pose is collision-free (see the module).
 
@@ -103,6 +107,8 @@ def safe_action_mask(
         collision_distance: AGV-obstacle centre distance of a collision.
         agent_collision_distance: AGV-AGV centre distance of a collision.
         kinematics: ``"unicycle"`` or ``"bicycle"`` (then ``steering`` is needed).
+        floor: the shelves and walls of a layout (:class:`~agv_torchrl.envs.floor.Floor`),
+            static obstacles as well.
 
     Examples:
         >>> table = torch.tensor([[0.5, 0.0], [0.0, 1.0]])   # ahead, or turn on the spot
@@ -127,6 +133,8 @@ def safe_action_mask(
 
     static = obstacles[:, :n_static]
     static_gap = _gaps(nxt, static)  # [B, n, A, S]
+    if floor is not None:  # shelves and walls count as one more static obstacle
+        static_gap = torch.cat((static_gap, floor.static_gap(nxt).unsqueeze(-1)), -1)
     clear_static = (static_gap > collision_distance).all(-1)
     moving = obstacles[:, n_static:] + obstacle_velocity[:, n_static:] * dt
     clear_moving = (_gaps(nxt, moving) > collision_distance).all(-1)
@@ -142,7 +150,7 @@ def safe_action_mask(
     if bool(none.any()):
         room = (
             static_gap.amin(-1)
-            if n_static
+            if static_gap.shape[-1]
             else torch.full(safe.shape, torch.inf, device=safe.device)
         )
         best = room >= room.amax(-1, keepdim=True)

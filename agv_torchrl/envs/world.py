@@ -42,4 +42,9 @@ class World:
     ep_collisions: torch.Tensor  # [B, n] float32, whole numbers
     ep_reward: torch.Tensor  # [B, n]
     distance: torch.Tensor  # [B, n]: to the target, at the last observation
+    station: torch.Tensor  # [B, n] int64, layouts: the station of the current target
+    pick: torch.Tensor  # [B, n] int64, lifelong tasks: the task's pick station
+    drop: torch.Tensor  # [B, n] int64, lifelong tasks: the task's drop station
+    stage: torch.Tensor  # [B, n] bool, lifelong tasks: the load is picked, on its way to the drop
+    tasks_done: torch.Tensor  # [B, n] float32, whole numbers: tasks completed this episode
     dt: float  # the integration step (s), a constant: VMAS's ``world.dt``

@@ -155,11 +155,14 @@ class TestEnvRender:
 class TestWriteGif:
     def test_gif_is_readable(self, tmp_path):
         env = AGVEnv(num_envs=1, n_agents=2, seed=0)
-        frames = render_frames(env.rollout(6, break_when_any_done=False), size=64)
+        # seeded random actions: a step too short to move a pixel would let the GIF
+        # writer merge two frames (at 256 px every step moves something visibly)
+        torch.manual_seed(0)
+        frames = render_frames(env.rollout(6, break_when_any_done=False), size=256)
         path = write_gif(frames, tmp_path / "sub" / "run.gif", fps=5)
         assert path.exists()
         with Image.open(path) as gif:
-            assert gif.format == "GIF" and gif.size == (64, 64)
+            assert gif.format == "GIF" and gif.size == (256, 256)
             assert gif.n_frames == 7
             assert gif.info["duration"] == 200
 
