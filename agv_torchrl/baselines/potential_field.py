@@ -18,7 +18,13 @@ from every body, ``o_j`` is the distance after the first step to obstacle or AGV
 ``j`` (bodies are assumed still), ``R`` the influence radius and ``c`` the
 collision distance. An arc blocked at its first step scores
 ``collision_weight`` plus its repulsion, a last resort.
-It reads only the ego-frame observation, like a learned decentralised policy.
+It reads only the ego-frame observation, like a learned decentralised policy. In
+a warehouse world (``AGVEnv(layout=...)``, the local observation) the bodies are
+the observed obstacles, the nearest AGVs within the sensor's range and the
+points where the range sensor's rays meet something (shelves and walls
+included); it knows no map, so aisles can trap it where the way to the target
+leads around a shelf (:class:`~agv_torchrl.baselines.planner.PlannerPolicy`
+plans on the layout's grid instead).
 """
 
 from __future__ import annotations
@@ -82,6 +88,10 @@ class PotentialFieldPolicy(TensorDictModuleBase):
         self.register_buffer("table", env.action_table.clone())
         self.dt = env.dt
         self.layout = env.observation_layout()
+        self.local = env.floor is not None
+        if self.local:
+            self.register_buffer("ray_offsets", env._ray_offsets.clone())
+            self.sensor_range = env.sensor_range
         self.categorical = env.categorical_actions
         self.collision_distance = min(env.collision_distance, env.agent_collision_distance)
         self.max_speed = float(env.action_table[:, 0].max())
@@ -157,12 +167,29 @@ class PotentialFieldPolicy(TensorDictModuleBase):
         distance = torch.where(go_left, left_distance, right_distance)
         return distance.unsqueeze(-1) * torch.stack((bearing.cos(), bearing.sin()), -1)
 
+    def _local_bodies(self, obs: torch.Tensor) -> torch.Tensor:
+        """Ego-frame bodies of the local observation: obstacles, near AGVs, ray hits ``[..., n, K, 2]``."""
+        far = 1.0e3  # what is not seen lies far away: it neither blocks nor repels
+        obstacles = obs[..., self.layout["obstacles"]].unflatten(-1, (-1, 3))[..., :2]
+        neighbours = obs[..., self.layout["neighbours"]].unflatten(-1, (-1, 7))
+        seen = neighbours[..., 6:7] > 0.5
+        agents = torch.where(seen, neighbours[..., :2], far)
+        rays = obs[..., self.layout["rays"]]
+        hits = rays.unsqueeze(-1) * torch.stack(
+            (self.ray_offsets.cos(), self.ray_offsets.sin()), -1
+        )
+        hits = torch.where((rays < self.sensor_range).unsqueeze(-1), hits, far)
+        return torch.cat((obstacles, agents, hits), -2)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = tensordict.get(self.in_keys[0])
         target = obs[..., self.layout["target"]][..., :2]  # [..., n, 2], ego frame
-        bodies = torch.cat(
-            (obs[..., self.layout["obstacles"]], obs[..., self.layout["agents"]]), -1
-        ).unflatten(-1, (-1, 3))[..., :2]  # [..., n, K, 2]
+        if self.local:
+            bodies = self._local_bodies(obs)
+        else:
+            bodies = torch.cat(
+                (obs[..., self.layout["obstacles"]], obs[..., self.layout["agents"]]), -1
+            ).unflatten(-1, (-1, 3))[..., :2]  # [..., n, K, 2]
         if bodies.shape[-2]:
             target = self._detour(target, bodies)
         H = self.arc_points.shape[1]

@@ -549,8 +549,12 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             drop=z(B, n, dtype=torch.int64),
             stage=z(B, n, dtype=torch.bool),
             tasks_done=z(B, n),
+            hit_static=z(B, n, dtype=torch.bool),
+            ep_static=z(B, n),
+            ep_stalls=z(B, n),
         )
-        self._cleared = World.CLEARED + (("stage", "tasks_done") if self.floor is not None else ())
+        fleet = ("stage", "tasks_done", "hit_static", "ep_static", "ep_stalls")
+        self._cleared = World.CLEARED + (fleet if self.floor is not None else ())
         # constants of the step, made once
         # collision distance of each body an AGV sees: the M obstacles, then the n - 1 AGVs
         self._body_radius = torch.tensor(
@@ -768,7 +772,12 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             w.collided, nearest_body = self._no_collision, self._no_body
         if self.floor is not None:  # shelves and walls: the distance to their surface
             static = self.floor.static_gap(w.pos)
-            w.collided = w.collided | (static <= self.collision_distance)
+            hit_static = static <= self.collision_distance
+            if dist.shape[-1] > 1 and self.n_obstacles:
+                hit_static = hit_static | (
+                    gaps[..., : self.n_obstacles] <= self.collision_distance
+                ).any(-1)
+            w.collided = w.collided | hit_static
             nearest_body = torch.minimum(nearest_body, static)
         if self.collision_response != "none":
             # a halted AGV's collision counts once; an arrival wins over a collision
@@ -788,6 +797,11 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         w.ep_steps = w.ep_steps + 1
         w.ep_collisions = w.ep_collisions + w.collided
         w.ep_reward = w.ep_reward + reward
+        if self.floor is not None:
+            w.hit_static = w.collided & hit_static
+            w.ep_static = w.ep_static + w.hit_static
+            # stalled: no forward motion while holding a task (parked AGVs hold none)
+            w.ep_stalls = w.ep_stalls + ((speed == 0) & ~w.reached)
         if lifelong:
             self._next_tasks(arrived)
             rel, dist = self._relative()  # to the new goals
@@ -954,6 +968,9 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                         "tasks_completed": w.tasks_done,
                         "task_stage": w.stage.to(parked.dtype),
                         "station": w.station.to(parked.dtype),
+                        "collided_static": w.hit_static.to(parked.dtype),
+                        "episode_static_collisions": w.ep_static,
+                        "episode_stalls": w.ep_stalls,
                     }
                     if self.floor is not None
                     else {}

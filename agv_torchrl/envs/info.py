@@ -33,13 +33,30 @@ INFO_KEYS = (
 
 #: the entries a warehouse world (``AGVEnv(layout=...)``) adds: the tasks completed this
 #: episode (a counter), whether the AGV carries a load to its drop station (lifelong
-#: tasks: a flag), and the index of its target's station (pick stations first)
-TASK_INFO_KEYS = ("tasks_completed", "task_stage", "station")
+#: tasks: a flag), the index of its target's station (pick stations first), whether the
+#: last step's collision was with a shelf, a wall or an obstacle (a flag; ``collided``
+#: without it is a contact between AGVs), the episode's such collisions, and its stalls:
+#: steps without forward motion while holding a task (counters)
+TASK_INFO_KEYS = (
+    "tasks_completed",
+    "task_stage",
+    "station",
+    "collided_static",
+    "episode_static_collisions",
+    "episode_stalls",
+)
 
 #: flags: ``1.0`` (true) or ``0.0`` (false) in the env, ``bool`` in the NumPy faces
-FLAG_KEYS = ("collided", "reached", "stopped", "task_stage")
+FLAG_KEYS = ("collided", "reached", "stopped", "task_stage", "collided_static")
 #: counters: whole numbers in the env, ``int64`` in the NumPy faces
-COUNT_KEYS = ("episode_collisions", "episode_steps", "tasks_completed", "station")
+COUNT_KEYS = (
+    "episode_collisions",
+    "episode_steps",
+    "tasks_completed",
+    "station",
+    "episode_static_collisions",
+    "episode_stalls",
+)
 
 _NUMPY_DTYPES = {
     **dict.fromkeys(FLAG_KEYS, np.bool_),
@@ -81,6 +98,9 @@ def info_spec(
         spec["tasks_completed"] = Unbounded((B, n), device=dev)
         spec["task_stage"] = flag.clone()
         spec["station"] = Unbounded((B, n), device=dev)
+        spec["collided_static"] = flag.clone()
+        spec["episode_static_collisions"] = Unbounded((B, n), device=dev)
+        spec["episode_stalls"] = Unbounded((B, n), device=dev)
     return spec
 
 

@@ -47,4 +47,11 @@ class World:
     drop: torch.Tensor  # [B, n] int64, lifelong tasks: the task's drop station
     stage: torch.Tensor  # [B, n] bool, lifelong tasks: the load is picked, on its way to the drop
     tasks_done: torch.Tensor  # [B, n] float32, whole numbers: tasks completed this episode
+    hit_static: (
+        torch.Tensor
+    )  # [B, n] bool, layouts: the last step's collision was a shelf, wall or obstacle
+    ep_static: torch.Tensor  # [B, n] float32, whole numbers: such collisions this episode
+    ep_stalls: (
+        torch.Tensor
+    )  # [B, n] float32, whole numbers: steps without forward motion, task held
     dt: float  # the integration step (s), a constant: VMAS's ``world.dt``
