@@ -25,11 +25,17 @@ policy (``policy=None``), defaults otherwise, iterated for batches of
 Random AGVs often reach their targets early, so some AGVEnv world resets at almost
 every step; ``--lockstep`` (``terminate_on_completion=False``, as the trainer runs)
 makes every world end at step 25, all at once.
+``--warehouse`` builds AGVEnv from the ``env=warehouse_N`` preset of each
+``--agents`` count N (``conf/env/warehouse_N.yaml``: a layout, lifelong tasks, the
+local observation), beside VMAS ``navigation`` with N agents, and adds the bytes
+per world of one step's output (observation, info, state handed out).
 
 Usage::
 
     python benchmarks/env_throughput.py                      # the full table
     python benchmarks/env_throughput.py --sizes 1024 --agents 2 --envs agv vmas
+    python benchmarks/env_throughput.py --warehouse --sizes 1024 --agents 8 16 32 64 \
+        --envs agv vmas
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ import platform
 import time
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from torchrl.envs import EnvBase
@@ -131,6 +138,18 @@ def make_agv(num_envs: int, n_agents: int, *, lockstep: bool = False, before: bo
     return env
 
 
+def make_warehouse(num_envs: int, n_agents: int) -> AGVEnv:
+    """AGVEnv of the ``env=warehouse_{n_agents}`` preset (its YAML file, without the schema)."""
+    from omegaconf import OmegaConf
+
+    path = Path(__file__).resolve().parents[1] / "conf" / "env" / f"warehouse_{n_agents}.yaml"
+    if not path.is_file():
+        raise SystemExit(f"--warehouse --agents {n_agents}: no preset {path}")
+    preset = OmegaConf.to_container(OmegaConf.load(path))
+    preset.pop("defaults", None)
+    return AGVEnv(num_envs=num_envs, seed=0, **preset)
+
+
 def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None):
     from torchrl.envs.libs.vmas import VmasEnv
 
@@ -189,6 +208,9 @@ def main() -> None:
     parser.add_argument(
         "--lockstep", action="store_true", help="AGVEnv(terminate_on_completion=False)"
     )
+    parser.add_argument(
+        "--warehouse", action="store_true", help="AGVEnv of the env=warehouse_N presets"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -201,6 +223,8 @@ def main() -> None:
         header += " | AGV / VMAS"
     if {"agv", "agv_before"} <= set(args.envs):
         header += " | AGV / before"
+    if args.warehouse:
+        header += " | AGV bytes/world"
     print(header + " |")
     print("|" + "---|" * (header.count("|")))
     notes = set()
@@ -212,6 +236,10 @@ def main() -> None:
                 if name in ("agv", "agv_before", "vmas"):
                     if name == "vmas":
                         env = make_vmas(num_envs, n_agents, 25 if episodes else None)
+                    elif args.warehouse and name == "agv":
+                        env = make_warehouse(num_envs, n_agents)
+                        step = env.step(env.rand_action(env.reset()))
+                        per_world = step.bytes() / num_envs
                     else:
                         before = name == "agv_before"
                         env = make_agv(num_envs, n_agents, lockstep=args.lockstep, before=before)
@@ -229,6 +257,8 @@ def main() -> None:
                 cells.append(f"{rate['agv'] / rate['vmas']:.1f}x")
             if "agv" in rate and "agv_before" in rate:
                 cells.append(f"{rate['agv'] / rate['agv_before']:.2f}x")
+            if args.warehouse:
+                cells.append(f"{per_world:,.0f}")
             print(f"| {num_envs} | {n_agents} | " + " | ".join(cells) + " |", flush=True)
     for note in sorted(notes):
         print(f"- {note}")

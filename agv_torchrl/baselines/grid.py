@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["descend", "distance_field", "distance_fields"]
+__all__ = ["MOVES", "descend", "distance_field", "distance_fields"]
 
 _STEPS = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)]
 
@@ -127,8 +127,15 @@ def descend(
     return path
 
 
+#: the 8 moves of the grid, in the order of ``distance_fields(move_cost=...)``
+MOVES = tuple(_STEPS)
+
+
 def distance_fields(
-    grid: torch.Tensor, goals: Sequence[Sequence[int]], cell_size: float = 1.0
+    grid: torch.Tensor,
+    goals: Sequence[Sequence[int]],
+    cell_size: float = 1.0,
+    move_cost: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``[G, H, W]``: :func:`distance_field` of each goal cell on its own, all at once.
 
@@ -136,6 +143,9 @@ def distance_fields(
     every cell take the best of its 8 neighbours plus the step (the same moves
     and corner rule as :func:`distance_field`), until nothing changes; a sweep
     per cell of the longest shortest path. On the device of ``grid``.
+
+    ``move_cost`` ``[8, H, W]`` (optional, >= 1) multiplies the length of move
+    ``MOVES[m]`` out of each cell: directed costs, such as traffic rules.
 
     Examples:
         >>> grid = torch.zeros(3, 4, dtype=torch.bool)
@@ -157,14 +167,22 @@ def distance_fields(
     index = torch.tensor(cells, device=grid.device).reshape(-1, 2)
     dist[torch.arange(len(cells), device=grid.device), index[:, 0], index[:, 1]] = 0.0
     padded_free = torch.nn.functional.pad(free, (1, 1, 1, 1), value=False)
+    if move_cost is not None and (
+        move_cost.shape != (len(_STEPS), rows, cols) or not bool((move_cost >= 1).all())
+    ):
+        raise ValueError(
+            f"move_cost: expected a [{len(_STEPS)}, {rows}, {cols}] tensor of values >= 1, got "
+            f"{list(move_cost.shape)}"
+        )
     moves = []
-    for dr, dc in _STEPS:
+    for m, (dr, dc) in enumerate(_STEPS):
         # the neighbour (r + dr, c + dc) is free, and for a diagonal both cells beside it
         ok = padded_free[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] & free
         if dr and dc:
             ok = ok & padded_free[1 + dr : 1 + dr + rows, 1 : 1 + cols]
             ok = ok & padded_free[1 : 1 + rows, 1 + dc : 1 + dc + cols]
-        moves.append((dr, dc, ok, math.sqrt(2.0) if dr and dc else 1.0))
+        step = math.sqrt(2.0) if dr and dc else 1.0
+        moves.append((dr, dc, ok, step if move_cost is None else step * move_cost[m]))
     while True:
         padded = torch.nn.functional.pad(dist, (1, 1, 1, 1), value=math.inf)
         best = dist

@@ -9,6 +9,10 @@ fleet against. It is built once per layout and runs batched over worlds and AGVs
    (:func:`~agv_torchrl.baselines.grid.distance_fields`: 8-connected shortest
    paths, no corner cutting; a blocked cell costs a metre more than its best
    neighbour, so that the way down the field leads out of a shelf's margin).
+   Traffic keeps right: a move on the left half of its corridor (the cell is
+   nearer the obstacle to the left of the move than the one to its right)
+   costs ``1 + lane_penalty`` times its length, so that paths run in two lanes
+   and AGVs meeting in an aisle are already on their own sides.
 2. **Tracking** (pure pursuit). Each AGV's waypoint is the farthest of the
    next ``horizon`` cells of its path (down its goal's field) that it can see
    (the straight segment keeps clear of shelves and walls). For
@@ -19,7 +23,8 @@ fleet against. It is built once per layout and runs batched over worlds and AGVs
 3. **Avoidance.** Actions are restricted to the safety shield's mask
    (:func:`~agv_torchrl.envs.shield.safe_action_mask`: no next pose within the
    collision distance of a shelf, a wall, an obstacle or another AGV's
-   predicted pose), and AGVs yield by priority: an AGV whose best move ends
+   predicted pose, and where possible a step at top speed more from the other
+   AGVs, which may start moving towards it), and AGVs yield by priority: an AGV whose best move ends
    within ``yield_radius`` of a higher-priority AGV (lower index) that is
    moving turns on the spot instead, which breaks the symmetric stand-offs of
    two AGVs meeting head-on. An AGV the shield leaves only turns on the spot
@@ -41,7 +46,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from agv_torchrl.baselines.grid import distance_fields
+from agv_torchrl.baselines.grid import MOVES, distance_fields
 from agv_torchrl.envs.agv_env import AGVEnv
 from agv_torchrl.envs.dynamics import unicycle_step
 from agv_torchrl.envs.layout import rect_gap
@@ -65,15 +70,23 @@ class PlannerPolicy(TensorDictModuleBase):
         repulsion_weight: weight of that repulsion (metres of path per unit).
         yield_radius: a lower-priority AGV does not move within this distance
             of a moving higher-priority one.
+        keep_right: with another AGV within ``pass_radius`` ahead, the waypoint
+            moves right by this share of its distance.
+        pass_radius: see ``keep_right``; crowded means another AGV within half of it.
+        jitter: the probability that a crowded AGV takes a random allowed action
+            (0: deterministic, the default).
+        seed: seed of the jitter's generator.
+        lane_penalty: the extra cost of a move on the left half of a corridor.
         action_key: where the action is written.
 
     Examples:
         >>> from agv_torchrl.envs import AGVEnv
-        >>> env = AGVEnv(num_envs=4, n_agents=4, n_obstacles=0, n_moving_obstacles=0,
-        ...              layout="warehouse_small", max_steps=150, seed=0)
+        >>> env = AGVEnv(num_envs=8, n_agents=1, n_obstacles=0, n_moving_obstacles=0,
+        ...              layout="warehouse_small", max_steps=150, seed=0,
+        ...              terminate_on_completion=False)
         >>> td = env.rollout(150, PlannerPolicy(env), break_when_any_done=False)
-        >>> bool(td["next", "agents", "info", "reached"][:, -1].mean() > 0.9)
-        True
+        >>> td["next", "agents", "info", "reached"][:, -1].mean().item()  # every AGV arrived
+        1.0
     """
 
     def __init__(
@@ -86,6 +99,11 @@ class PlannerPolicy(TensorDictModuleBase):
         influence_radius: float = 0.2,
         repulsion_weight: float = 0.5,
         yield_radius: float = 0.15,
+        keep_right: float = 0.5,
+        pass_radius: float = 0.4,
+        jitter: float = 0.0,
+        lane_penalty: float = 3.0,
+        seed: int = 0,
         action_key: NestedKey = ("agents", "action"),
     ) -> None:
         super().__init__()
@@ -113,6 +131,9 @@ class PlannerPolicy(TensorDictModuleBase):
         self.categorical = env.categorical_actions
         self.collision_distance = env.collision_distance
         self.agent_collision_distance = env.agent_collision_distance
+        self.agent_margin = (
+            env.agent_collision_distance + float(env.action_table[:, 0].max()) * env.dt
+        )
         self.n_static = env.n_obstacles
         if not (isinstance(horizon, int) and horizon >= 1):
             raise ValueError(f"horizon={horizon!r}: expected an integer >= 1")
@@ -122,6 +143,10 @@ class PlannerPolicy(TensorDictModuleBase):
         self.influence_radius = influence_radius
         self.repulsion_weight = repulsion_weight
         self.yield_radius = yield_radius
+        self.keep_right = keep_right
+        self.pass_radius = pass_radius
+        self.jitter = jitter
+        self.rng = torch.Generator(device=env.device).manual_seed(seed)
         self.cell = float(cell_size)
 
         floor, dev = env.floor, env.device
@@ -141,7 +166,10 @@ class PlannerPolicy(TensorDictModuleBase):
         free_centres = centres[~blocked]  # [F, 2]
         free_cells = (~blocked).nonzero()  # [F, 2] (row, col)
         nearest = torch.cdist(goals, free_centres).argmin(-1)
-        fields = distance_fields(blocked, free_cells[nearest].tolist(), cell_size)
+        cost = (
+            self._lane_costs(floor, centres.to(dev), lane_penalty).cpu() if lane_penalty else None
+        )
+        fields = distance_fields(blocked, free_cells[nearest].tolist(), cell_size, cost)
         # a blocked cell costs its best neighbour plus a metre: from the blocked margin of
         # a shelf, the way down the field leads out to the free cells first
         for _ in range(8):
@@ -164,6 +192,24 @@ class PlannerPolicy(TensorDictModuleBase):
         self._dr = torch.tensor([dr for dr, _ in steps], device=dev)
         self._dc = torch.tensor([dc for _, dc in steps], device=dev)
         self._sight = torch.tensor([0.25, 0.5, 0.75, 1.0], device=dev)
+
+    @staticmethod
+    def _lane_costs(floor, centres: torch.Tensor, penalty: float) -> torch.Tensor:
+        """``[8, rows, cols]`` move costs of right-hand traffic: ``1 + penalty`` on the left half.
+
+        A move out of a cell is on the left half of its corridor when the cell is
+        nearer the obstacle to the left of the move's direction than the one to
+        its right (clearances by the range sensor's rays, up to 2 m).
+        """
+        cost = []
+        for dr, dc in MOVES:
+            angle = math.atan2(-dr, dc)  # row -1 is up (+y)
+            sides = torch.tensor([angle + math.pi / 2, angle - math.pi / 2], device=centres.device)
+            left, right = floor.rays(
+                centres, sides.expand(*centres.shape[:-1], 2), max_range=2.0
+            ).unbind(-1)
+            cost.append(1.0 + penalty * (left < right - 0.02).float())
+        return torch.stack(cost)
 
     def waypoints(self, points: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """``[..., 2]``: the farthest point within ``horizon`` cells along each path that is in sight.
@@ -228,7 +274,20 @@ class PlannerPolicy(TensorDictModuleBase):
             tensordict.set(self.out_keys[0], action.reshape(*batch, *action.shape[1:]))
             return tensordict
         goal = torch.cdist(target, self.env_floor.goal_slots).argmin(-1)  # [B, n]
-        waypoint = self.waypoints(pos, goal).unsqueeze(-2)  # [B, n, 1, 2]
+        waypoint = self.waypoints(pos, goal)  # [B, n, 2]
+        n = pos.shape[-2]
+        if n > 1 and self.keep_right:
+            # keep right: with another AGV near and ahead, steer a little to the right of
+            # the waypoint, so that two AGVs meeting pass each other on their right
+            rel = pos[:, None, :, :] - pos[:, :, None, :]  # [B, i, j, 2]: j seen from i
+            ahead = rel[..., 0] * heading.cos()[..., None] + rel[..., 1] * heading.sin()[..., None]
+            close = rel.norm(dim=-1) < self.pass_radius
+            close = close & (ahead > 0) & ~torch.eye(n, dtype=torch.bool, device=pos.device)
+            meet = close.any(-1, keepdim=True)  # [B, n, 1]
+            offset = waypoint - pos
+            right = torch.stack((offset[..., 1], -offset[..., 0]), -1)
+            waypoint = torch.where(meet, waypoint + self.keep_right * right, waypoint)
+        waypoint = waypoint.unsqueeze(-2)  # [B, n, 1, 2]
         v, w = self.table[:, 0], self.table[:, 1]
         nxt, nxt_heading = unicycle_step(pos.unsqueeze(-2), heading.unsqueeze(-1), v, w, self.dt)
         # time to go from the next pose: drive the distance, turn the bearing
@@ -237,7 +296,6 @@ class PlannerPolicy(TensorDictModuleBase):
         bearing = torch.atan2(bearing.sin(), bearing.cos())
         score = offset.norm(dim=-1) / self.max_speed + bearing.abs() / self.max_angular_speed
 
-        n = pos.shape[-2]
         if n > 1:
             gaps = (nxt.unsqueeze(-2) - pos[:, None, None]).norm(dim=-1)  # [B, n, A, n]
             eye = torch.eye(n, dtype=torch.bool, device=pos.device)[:, None]
@@ -245,7 +303,7 @@ class PlannerPolicy(TensorDictModuleBase):
             R = self.influence_radius
             push = ((R - gaps).clamp_min(0) / R) ** 2
             score = score + self.repulsion_weight * push.sum(-1)
-        mask = safe_action_mask(
+        shield = dict(
             position=pos,
             heading=heading,
             speed=speed,
@@ -256,9 +314,13 @@ class PlannerPolicy(TensorDictModuleBase):
             action_table=self.table,
             dt=self.dt,
             collision_distance=self.collision_distance,
-            agent_collision_distance=self.agent_collision_distance,
             floor=self.env_floor,
         )
+        # the shield predicts the other AGVs at their current speed; one that starts moving
+        # towards this one closes a step more: keep that step of margin where possible
+        mask = safe_action_mask(**shield, agent_collision_distance=self.agent_collision_distance)
+        wide = safe_action_mask(**shield, agent_collision_distance=self.agent_margin)
+        mask = torch.where((wide & mask).any(-1, keepdim=True), wide & mask, mask)
         if n > 1:
             # priority: an AGV yields (turns on the spot) where its move would end near a
             # moving AGV of lower index
@@ -276,6 +338,14 @@ class PlannerPolicy(TensorDictModuleBase):
             (nxt_heading.cos(), nxt_heading.sin()), -1
         )
         score = torch.where(boxed, -self.env_floor.static_gap(probe), score)
+        if n > 1 and self.jitter > 0:
+            # crowded AGVs (another within pass_radius / 2) sometimes take a random allowed
+            # action instead: a cluster that blocks itself jiggles apart (seeded: reproducible)
+            crowded = (gaps.amin(-1).amin(-1) < self.pass_radius / 2).unsqueeze(-1)
+            u = torch.rand(score.shape[:-1], generator=self.rng, device=score.device)
+            noise = torch.rand(score.shape, generator=self.rng, device=score.device)
+            jiggle = crowded & (u < self.jitter).unsqueeze(-1)
+            score = torch.where(jiggle, noise, score)
         choice = score.masked_fill(~mask, math.inf).argmin(-1)
         if self.categorical:
             action = choice

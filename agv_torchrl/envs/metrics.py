@@ -107,7 +107,7 @@ def fleet_metrics(
         (torch.Size([4]), True)
     """
     info = data.get(info_key)
-    if "tasks_completed" not in info.keys():
+    if "tasks_completed" not in info:
         raise KeyError(
             "fleet_metrics needs the task counters of a world with a layout "
             "(AGVEnv(layout=...)); episode_metrics covers the open arena"

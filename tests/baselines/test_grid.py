@@ -9,7 +9,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agv_torchrl.baselines.grid import descend, distance_field
+from agv_torchrl.baselines.grid import MOVES, descend, distance_field, distance_fields
 from agv_torchrl.envs.layout import load_layout
 
 
@@ -74,3 +74,29 @@ class TestDistanceField:
         grid[1, 1] = True
         with pytest.raises(ValueError, match=named):
             distance_field(grid, goals)
+
+
+class TestDistanceFields:
+    def test_each_field_is_the_dijkstra_field_of_its_goal(self):
+        grid = load_layout("warehouse_small").to_grid(0.2)
+        free = (~grid).nonzero().tolist()
+        goals = [free[0], free[len(free) // 2], free[-1]]
+        fields = distance_fields(grid, goals, 0.2)
+        for field, goal in zip(fields, goals, strict=True):
+            torch.testing.assert_close(field, distance_field(grid, [goal], 0.2))
+
+    def test_move_costs_make_moves_dearer_in_their_direction_only(self):
+        grid = torch.zeros(1, 5, dtype=torch.bool)
+        cost = torch.ones(len(MOVES), 1, 5)
+        cost[MOVES.index((0, 1))] = 3.0  # moving right (east) costs three times as much
+        field = distance_fields(grid, [(0, 4)], move_cost=cost)[0]  # goal on the right end
+        assert field[0].tolist() == [12.0, 9.0, 6.0, 3.0, 0.0]
+        back = distance_fields(grid, [(0, 0)], move_cost=cost)[0]  # moving left is as before
+        assert back[0].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+    def test_bad_move_costs_are_named(self):
+        grid = torch.zeros(2, 2, dtype=torch.bool)
+        with pytest.raises(ValueError, match=r"move_cost: expected a \[8, 2, 2\] tensor"):
+            distance_fields(grid, [(0, 0)], move_cost=torch.ones(8, 3, 3))
+        with pytest.raises(ValueError, match="values >= 1"):
+            distance_fields(grid, [(0, 0)], move_cost=torch.full((8, 2, 2), 0.5))
