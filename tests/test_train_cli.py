@@ -1,5 +1,6 @@
 """agv-train from the command line: a run's files, errors, multirun, signals."""
 
+import json
 import signal
 import subprocess
 import sys
@@ -40,6 +41,14 @@ class TestCommandLine:
         for name in ("metrics.csv", "curves.png", "checkpoints/last.pt", ".hydra/config.yaml"):
             assert (run / name).exists(), name
         assert "metrics.csv" in out.stderr + out.stdout
+
+    def test_a_warehouse_preset_trains_end_to_end(self, tmp_path):
+        args = [*TINY, "env=warehouse_8", "env.max_steps=20", f"hydra.run.dir={tmp_path}/run"]
+        out = _run(args, cwd=tmp_path)
+        assert out.returncode == 0, out.stderr[-2000:]
+        summary = json.loads((tmp_path / "run" / "eval.json").read_text())
+        assert summary["episodes"] == 8 and 0 <= summary["stall_rate"] <= 1
+        assert "throughput" in summary
 
     def test_validation_error_exits_nonzero_with_the_value(self, tmp_path):
         out = _run(["env.n_agents=0", f"hydra.run.dir={tmp_path}/bad"], cwd=tmp_path)

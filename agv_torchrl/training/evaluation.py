@@ -10,7 +10,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from agv_torchrl.envs import AGVEnv
-from agv_torchrl.envs.metrics import episode_metrics, summarize
+from agv_torchrl.envs.metrics import episode_metrics, fleet_metrics, summarize
 from agv_torchrl.envs.rendering import render_frames, write_gif
 from agv_torchrl.training.checkpoint import load_checkpoint
 from agv_torchrl.training.run_dir import RunDir, run_dir_of
@@ -25,6 +25,9 @@ def evaluate_policy(policy, env: AGVEnv, *, episodes: int, seed: int) -> dict[st
 
     ``env`` must have ``terminate_on_completion=False`` so that each world runs
     exactly one ``max_steps`` episode; worlds are run in chunks of ``env.num_envs``.
+    On a layout the fleet metrics are added (throughput, collision split, stall
+    rate: :func:`~agv_torchrl.envs.metrics.fleet_metrics`, without the makespan,
+    which needs episodes that end on completion).
 
     Examples:
         >>> from agv_torchrl.baselines import PotentialFieldPolicy
@@ -40,7 +43,12 @@ def evaluate_policy(policy, env: AGVEnv, *, episodes: int, seed: int) -> dict[st
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(math.ceil(episodes / env.num_envs)):
             rollout = env.rollout(env.max_steps, policy, break_when_any_done=False)
-            chunks.append(episode_metrics(rollout))
+            if env.floor is None:
+                chunks.append(episode_metrics(rollout))
+            else:
+                metrics = fleet_metrics(rollout)
+                del metrics["makespan"]  # NaN: every episode here lasts max_steps
+                chunks.append(metrics)
     return {k: torch.cat([c[k] for c in chunks])[:episodes] for k in chunks[0]}
 
 

@@ -1,5 +1,6 @@
 """AGVEnv with a layout: collisions with shelves, spawn, rays, lifelong tasks, specs, bad input."""
 
+import functools
 import math
 
 import pytest
@@ -7,6 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.collectors import Collector
+from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 
 from agv_torchrl.baselines.planner import PlannerPolicy
@@ -15,6 +17,7 @@ from agv_torchrl.envs.agv_env import NEIGHBOUR_FEATURES
 from agv_torchrl.envs.dynamics import unicycle_step
 from agv_torchrl.envs.layout import Layout, load_layout, write_map
 from agv_torchrl.envs.rendering import render_frames, render_state
+from agv_torchrl.training.evaluation import evaluate_policy
 
 SMALL = dict(n_obstacles=0, n_moving_obstacles=0, layout="warehouse_small")
 
@@ -204,6 +207,26 @@ class TestTorchRL:
         batches = list(collector)
         collector.shutdown()
         assert len(batches) == 2 and batches[0]["next", "agents", "reward"].shape == (8, 10, 4, 1)
+
+    def test_parallel_env(self):
+        make = functools.partial(
+            AGVEnv, num_envs=3, n_agents=4, tasks="lifelong", max_steps=20, **SMALL
+        )
+        env = ParallelEnv(2, make, mp_start_method="fork")
+        try:
+            env.set_seed(0)
+            td = env.rollout(20, break_when_any_done=False)
+            assert td["next", "agents", "info", "tasks_completed"].shape == (2, 3, 20, 4)
+            assert td["next", "truncated"][:, :, -1].all()
+        finally:
+            env.close()
+
+    def test_evaluation_reports_the_fleet_metrics(self):
+        env = AGVEnv(num_envs=4, n_agents=4, tasks="lifelong", max_steps=40, seed=0, **SMALL)
+        env.terminate_on_completion = False
+        metrics = evaluate_policy(PlannerPolicy(env), env, episodes=8, seed=5)
+        assert metrics["throughput"].shape == (8,) and "makespan" not in metrics
+        assert (metrics["stall_rate"] >= 0).all() and (metrics["stall_rate"] <= 1).all()
 
     def test_a_map_file_is_a_layout(self, tmp_path):
         path = write_map(load_layout("warehouse_small"), tmp_path / "w.map")
