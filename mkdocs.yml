@@ -76,7 +76,7 @@ nav:
       - 5. Extending: tutorials/05_extending.md
   - User guide:
       - The AGV world: envs/agv.md
-      - Warehouse layouts: envs/warehouse.md
+      - Warehouse worlds: envs/warehouse.md
       - Gymnasium, PettingZoo and VMAS-style faces: envs/faces.md
       - Rank-based replay: replay.md
       - Algorithms and metrics: algorithms.md

@@ -4,6 +4,8 @@
     python benchmarks/warehouse_baselines.py evaluate [--presets warehouse_8 ...]
     # the table (mean and 95% Student-t half-width over worlds) and the figure
     python benchmarks/warehouse_baselines.py report [--figure docs/img/warehouse_baselines.png]
+    # a GIF of one held-out world of a preset driven by a policy
+    python benchmarks/warehouse_baselines.py gif --preset warehouse_8 --out docs/img/warehouse_8.gif
 
 ``evaluate`` builds each ``env=PRESET`` (``conf/env/PRESET.yaml``) under the
 package's default rules of the world (``env_rules=safe``: a collision halts the
@@ -155,6 +157,18 @@ def plot(rows: dict, path: Path) -> None:
     print(f"figure: {path}")
 
 
+def gif(args: argparse.Namespace) -> None:
+    from agv_torchrl.envs.rendering import render_frames, write_gif
+
+    keys = preset(args.preset)
+    env = AGVEnv(num_envs=1, seed=args.seed, terminate_on_completion=False, **keys)
+    steps = args.steps or keys["max_steps"]
+    with torch.no_grad():
+        rollout = env.rollout(steps, POLICIES[args.policy](env), break_when_any_done=False)
+    frames = render_frames(rollout, size=args.size, **env.render_options)
+    print(f"gif: {write_gif(frames[:: args.every], args.out, fps=args.fps)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -170,6 +184,16 @@ def main() -> None:
     rep.add_argument("--results", default=str(RESULTS))
     rep.add_argument("--figure", default=None)
     rep.set_defaults(func=report)
+    gf = sub.add_parser("gif")
+    gf.add_argument("--preset", default="warehouse_8", choices=PRESETS)
+    gf.add_argument("--policy", default="planner", choices=list(POLICIES))
+    gf.add_argument("--seed", type=int, default=2_000_003)
+    gf.add_argument("--steps", type=int, default=None, help="default: the preset's max_steps")
+    gf.add_argument("--size", type=int, default=480)
+    gf.add_argument("--every", type=int, default=2, help="keep every k-th frame")
+    gf.add_argument("--fps", type=int, default=15)
+    gf.add_argument("--out", default="docs/img/warehouse_8_planner.gif")
+    gf.set_defaults(func=gif)
     args = parser.parse_args()
     args.func(args)
 

@@ -2,8 +2,9 @@
 
 A world with a layout (``AGVEnv(layout=...)``: pass ``**env.render_options``) is
 drawn on its floor: shelves, pick (squares) and drop (diamonds) stations, the
-AGVs in collision ringed in red, and the step and the tasks completed written
-on the frame, whose height follows the floor's aspect.
+AGVs in collision ringed in red, trails of the last :data:`TRAIL_STEPS` steps,
+and the step and the tasks completed written on the frame, whose height follows
+the floor's aspect.
 
 Frames are drawn from the ground truth a rollout carries (``("agents", "info")``
 and ``("obstacles", "position")``), so any rollout or collector batch can be
@@ -22,6 +23,9 @@ from PIL import Image, ImageDraw
 from tensordict import TensorDictBase
 
 from agv_torchrl.envs.layout import Layout
+
+#: how many steps of trail a frame of a world with a layout shows
+TRAIL_STEPS = 40
 
 _COLORS = [
     (31, 119, 180),
@@ -103,9 +107,11 @@ def render_frames(
     frames = []
     start = 0
     for t in range(positions.shape[0]):
+        # on a layout (long lifelong episodes) the trail is the last TRAIL_STEPS steps
+        first_step = start if layout is None else max(start, t + 1 - TRAIL_STEPS)
         frames.append(
             _draw(
-                positions[start : t + 1],
+                positions[first_step : t + 1],
                 headings[t],
                 targets[t],
                 reached[t],
