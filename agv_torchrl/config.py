@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
 from agv_torchrl.envs.params import AGVEnvParams, scenario_fields
+from agv_torchrl.modules.critics import CRITICS
 from agv_torchrl.modules.distributions import GRADIENTS
 from agv_torchrl.objectives.maddpg import ACTOR_UPDATES
 
@@ -70,6 +71,7 @@ class AlgoConfig:
     name: str = "maddpg_per"
     centralised: bool = True
     share_params: bool = False
+    critic: str = "mlp"
     actor_update: str = "per_agent"
     gradient: str = "gumbel"
     temperature: float = 1.0
@@ -96,6 +98,7 @@ class AlgoConfig:
                 "algo.centralised"
             )
         _choice("algo.actor_update", self.actor_update, ACTOR_UPDATES)
+        _choice("algo.critic", self.critic, CRITICS)
         _choice("algo.gradient", self.gradient, GRADIENTS)
         for name in ("lr_actor", "lr_critic", "temperature", "max_grad_norm"):
             _positive(f"algo.{name}", getattr(self, name))

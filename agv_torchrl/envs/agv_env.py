@@ -377,6 +377,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 self.floor.draw_station_goals(1, n_agents, probe)
             # the rays' directions in the AGV's frame, evenly spaced from straight ahead
             self._ray_offsets = torch.arange(n_rays, device=device) * (2 * math.pi / max(n_rays, 1))
+            own = torch.arange(n_agents, device=device).view(1, n_agents, 1)
+            self._own_index = own.expand(num_envs, n_agents, n_neighbours)
         self.draw_ahead = bool(draw_ahead)
         self._ahead: dict[str, torch.Tensor] | None = None  # worlds drawn ahead, see _take
         self._ahead_used = 0
@@ -513,6 +515,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             A = self.action_table.shape[0]
             mask = Binary(A, shape=(B, n, A), device=dev, dtype=torch.bool)
             self.observation_spec["agents", "action_mask"] = mask
+        if self.floor is not None:
+            self.observation_spec["agents", "neighbour_index"] = Bounded(
+                0, n - 1, shape=(B, n, self.n_neighbours), dtype=torch.int64, device=dev
+            )
         self.reward_spec = Composite(
             agents=Composite(reward=Unbounded((B, n, 1), device=dev), shape=(B, n)),
             shape=(B,),
@@ -857,8 +863,12 @@ class AGVEnv(VmasCompatMixin, EnvBase):
 
     def _local_view(
         self, rel: torch.Tensor, dist: torch.Tensor, unit: torch.Tensor
-    ) -> torch.Tensor:
-        """The target, obstacles, rays and nearest AGVs of the local observation ``[B, n, *]``."""
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The target, obstacles, rays and nearest AGVs of the local observation ``[B, n, *]``.
+
+        Also returns the nearest AGVs' indices ``[B, n, n_neighbours]`` (the AGV's
+        own index in the slots that hold no AGV).
+        """
         w, M, k = self._world, self._world.obstacles.shape[1], self.n_observed_obstacles
         B, n = self.num_envs, self.n_agents
         turn = unit.conj().unsqueeze(-1)  # rotates world offsets into each AGV's frame
@@ -873,6 +883,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         radii = [torch.full((M,), self.collision_distance, device=self.device)]
         kk = min(self.n_neighbours, n - 1)
         neighbours = torch.zeros(B, n, NEIGHBOUR_FEATURES * self.n_neighbours, device=self.device)
+        neighbour_index = self._own_index.clone()
         if kk:
             d, j = dist[..., 1 + M :].topk(kk, dim=-1, largest=False)  # [B, n, kk]
             near = rel[..., 1 + M :].gather(-1, j)
@@ -896,6 +907,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 -1,
             ) * present.unsqueeze(-1)
             neighbours[..., : NEIGHBOUR_FEATURES * kk] = feats.flatten(2)
+            neighbour_index[..., :kk] = other.view(B, n, kk)
             discs.append(torch.view_as_real(near + torch.view_as_complex(w.pos)[..., None]))
             radii.append(torch.full((kk,), self.agent_collision_distance, device=self.device))
         if self.n_rays:
@@ -910,7 +922,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 )
             )
         parts.append(neighbours)
-        return torch.cat(parts, -1)
+        return torch.cat(parts, -1), neighbour_index
 
     def _observe(
         self,
@@ -940,7 +952,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             flags = [parked]
         else:
             own = own[1:]  # no world position
-            bodies = self._local_view(rel, dist, unit)
+            bodies, neighbour_index = self._local_view(rel, dist, unit)
             flags = [w.stage.unsqueeze(-1).to(parked.dtype) if self.tasks == "lifelong" else parked]
         if self.collision_response != "none":
             flags.append(w.stopped.unsqueeze(-1).to(parked.dtype))
@@ -980,6 +992,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             device=dev,
         )
         agents = {"observation": observation, "info": info}
+        if self.floor is not None:
+            agents["neighbour_index"] = neighbour_index
         if self.action_mask:
             agents["action_mask"] = safe_action_mask_of(self)
         if reward is not None:

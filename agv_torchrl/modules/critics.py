@@ -1,4 +1,10 @@
-"""The critic factory: one code path, one flag for MADDPG's centralised critic."""
+"""The critic factory: one code path, one flag for MADDPG's centralised critic.
+
+``critic="mlp"`` (the default) is TorchRL's ``MultiAgentMLP`` over every AGV's or
+the AGV's own observation and action; ``critic="neighbours"`` is the
+:class:`~agv_torchrl.modules.neighbour_critic.NeighbourCritic` of a warehouse
+world, whose size does not depend on the fleet.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,11 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from tensordict.utils import NestedKey
 from torchrl.modules import MultiAgentMLP
+
+from agv_torchrl.modules.neighbour_critic import NeighbourCritic
+
+#: the critics ``make_critic(critic=...)`` builds (``algo.critic``)
+CRITICS = ("mlp", "neighbours")
 
 
 class _Concat(torch.nn.Module):
@@ -25,13 +36,23 @@ def make_critic(
     observation_key: NestedKey = ("agents", "observation"),
     action_key: NestedKey = ("agents", "action"),
     value_key: NestedKey = ("agents", "state_action_value"),
+    critic: str = "mlp",
+    neighbours: slice | None = None,
+    neighbour_features: int = 7,
     device: torch.device | str = "cpu",
-) -> TensorDictSequential:
+) -> TensorDictSequential | NeighbourCritic:
     """Builds ``Q_i(o, a)`` for every AGV ``i``, written to ``value_key`` ``[*B, n, 1]``.
 
     With ``centralised=True`` (MADDPG) each AGV's critic reads every AGV's
     observation and action; with ``False`` (DDPG) it reads only its own.
     TorchRL's :class:`~torchrl.modules.MultiAgentMLP` does the rest.
+
+    ``critic="neighbours"`` builds a
+    :class:`~agv_torchrl.modules.neighbour_critic.NeighbourCritic` instead (one set
+    of parameters for every AGV; ``share_params`` does not apply): it needs
+    ``neighbours``, where the observation's neighbour blocks lie
+    (``env.observation_layout()["neighbours"]`` of a world with a layout), and
+    reads ``("agents", "neighbour_index")``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -41,6 +62,27 @@ def make_critic(
         >>> critic(td)["agents", "state_action_value"].shape
         torch.Size([3, 2, 1])
     """
+    if critic not in CRITICS:
+        raise ValueError(f"critic={critic!r}: expected one of {CRITICS}")
+    if critic == "neighbours":
+        if neighbours is None:
+            raise ValueError(
+                "critic='neighbours' needs the observation's neighbour blocks: a world with a "
+                "layout (env=warehouse_N), neighbours=env.observation_layout()['neighbours']"
+            )
+        return NeighbourCritic(
+            observation_dim=observation_dim,
+            action_dim=action_dim,
+            neighbours=neighbours,
+            features=neighbour_features,
+            centralised=centralised,
+            num_cells=num_cells,
+            depth=depth,
+            observation_key=observation_key,
+            action_key=action_key,
+            value_key=value_key,
+            device=device,
+        )
     group = value_key[:-1] if isinstance(value_key, tuple) else ()
     joint_key = (*group, "observation_action")
     mlp = MultiAgentMLP(

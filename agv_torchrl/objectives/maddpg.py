@@ -27,7 +27,10 @@ class MADDPGLoss(DDPGLoss):
     * ``actor_update="per_agent"`` is the original MADDPG update: in AGV i's
       actor loss only AGV i's action comes from its current policy, the others'
       come from the buffer. ``"joint"`` re-runs every actor, as ``DDPGLoss`` does.
-      With decentralised critics both are the same.
+      With decentralised critics both are the same. With the neighbour critic
+      (:class:`~agv_torchrl.modules.neighbour_critic.NeighbourCritic`) the
+      per-AGV update is one pass: the neighbours' actions are handed to it from
+      the buffer under ``("agents", "neighbour_action")``.
     * ``logit_penalty * mean(logits ** 2)`` is added to the actor loss (the
       original MADDPG's regulariser of discrete actors).
 
@@ -70,10 +73,15 @@ class MADDPGLoss(DDPGLoss):
         Attributes:
             action: the actor's action (``[*B, n_agents, A]``).
             logits: the actor's logits (discrete actors), read by the logit penalty.
+            neighbour_index: a critic that reads it is a neighbour critic.
+            neighbour_action: where the per-AGV update hands a neighbour critic the
+                buffer's actions of the neighbours.
         """
 
         action: NestedKey = ("agents", "action")
         logits: NestedKey = ("agents", "logits")
+        neighbour_index: NestedKey = ("agents", "neighbour_index")
+        neighbour_action: NestedKey = ("agents", "neighbour_action")
 
     default_keys = _AcceptedKeys
 
@@ -154,7 +162,16 @@ class MADDPGLoss(DDPGLoss):
         buffer_action = tensordict.get(self.tensor_keys.action)
         with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
             td_copy = self.actor_network(td_copy)
-        if self.actor_update == "per_agent" and self.centralised and self.n_agents > 1:
+        neighbour_critic = self.tensor_keys.neighbour_index in self.value_network.in_keys
+        if self.actor_update == "per_agent" and self.centralised and neighbour_critic:
+            # each AGV valued with its own new action and its neighbours' from the buffer
+            td_copy.set(self.tensor_keys.neighbour_action, buffer_action.detach())
+            with self._cached_detached_value_params.to_module(
+                self.value_network, preserve_module_state=False
+            ):
+                td_copy = self.value_network(td_copy)
+            value = td_copy.get(self.tensor_keys.state_action_value).squeeze(-1)
+        elif self.actor_update == "per_agent" and self.centralised and self.n_agents > 1:
             value = self._per_agent_value(td_copy, buffer_action)
         else:
             with self._cached_detached_value_params.to_module(

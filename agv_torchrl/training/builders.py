@@ -100,6 +100,12 @@ def make_learner(cfg: Config, env: AGVEnv) -> Learner:
             mask_key=("agents", "action_mask") if env.action_mask else None,
             device=cfg.device,
         )
+        if algo.critic == "neighbours" and env.floor is None:
+            raise ValueError(
+                "algo.critic='neighbours' values each AGV from its nearest AGVs, which only a "
+                "world with a layout observes: use env=warehouse_N (or set env.layout), or "
+                "algo.critic=mlp"
+            )
         critic = make_critic(
             n_agents=env.n_agents,
             observation_dim=env.obs_dim,
@@ -108,6 +114,8 @@ def make_learner(cfg: Config, env: AGVEnv) -> Learner:
             share_params=algo.share_params,
             num_cells=algo.num_cells,
             depth=algo.depth,
+            critic=algo.critic,
+            neighbours=env.observation_layout().get("neighbours"),
             device=cfg.device,
         )
         loss = MADDPGLoss(
