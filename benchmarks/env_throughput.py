@@ -27,8 +27,9 @@ every step; ``--lockstep`` (``terminate_on_completion=False``, as the trainer ru
 makes every world end at step 25, all at once.
 ``--warehouse`` builds AGVEnv from the ``env=warehouse_N`` preset of each
 ``--agents`` count N (``conf/env/warehouse_N.yaml``: a layout, lifelong tasks, the
-local observation), beside VMAS ``navigation`` with N agents, and adds the bytes
-per world of one step's output (observation, info, state handed out).
+local observation), beside VMAS ``navigation`` with N agents, and adds AGVEnv's
+AGV-steps per second (world-steps times N) and the bytes per world of one step's
+output (observation, info, state handed out).
 
 Usage::
 
@@ -224,7 +225,7 @@ def main() -> None:
     if {"agv", "agv_before"} <= set(args.envs):
         header += " | AGV / before"
     if args.warehouse:
-        header += " | AGV bytes/world"
+        header += " | AGV AGV-steps/s | AGV bytes/world"
     print(header + " |")
     print("|" + "---|" * (header.count("|")))
     notes = set()
@@ -258,6 +259,7 @@ def main() -> None:
             if "agv" in rate and "agv_before" in rate:
                 cells.append(f"{rate['agv'] / rate['agv_before']:.2f}x")
             if args.warehouse:
+                cells.append(f"{rate['agv'] * n_agents:,.0f}" if "agv" in rate else "")
                 cells.append(f"{per_world:,.0f}")
             print(f"| {num_envs} | {n_agents} | " + " | ".join(cells) + " |", flush=True)
     for note in sorted(notes):

@@ -62,6 +62,16 @@ class FactoriesWithoutDevice(TorchFunctionMode):
         {"collision_response": "stop", "action_mask": True, "draw_ahead": False},
         {"n_agents": 4, "kinematics": "bicycle", "continuous_actions": True},
         {"categorical_actions": True, "collision_response": "terminate"},
+        # a warehouse world: the floor's lookups, rays, neighbours, lifelong tasks, the shield
+        {
+            "n_agents": 6,
+            "n_obstacles": 1,
+            "n_moving_obstacles": 0,
+            "layout": "warehouse_small",
+            "tasks": "lifelong",
+            "action_mask": True,
+            "collision_response": "stop",
+        },
     ],
 )
 def test_the_env_names_the_device_of_every_tensor_it_creates(variant):
@@ -92,6 +102,28 @@ def test_training_names_the_device_of_every_tensor_it_creates(tmp_path):
     mode = FactoriesWithoutDevice()
     with mode:
         Trainer(cfg, tmp_path / "run").train()
+    assert not mode.calls, sorted(mode.calls)
+
+
+def test_the_planner_and_the_neighbour_critic_name_the_device_of_their_tensors():
+    from agv_torchrl.baselines import PlannerPolicy
+    from agv_torchrl.modules import make_critic
+
+    mode = FactoriesWithoutDevice()
+    env = AGVEnv(
+        num_envs=4, n_agents=6, n_obstacles=0, n_moving_obstacles=0, layout="warehouse_small",
+        tasks="lifelong", device="cpu",
+    )  # fmt: skip
+    critic = make_critic(
+        n_agents=6, observation_dim=env.obs_dim, action_dim=10, centralised=True,
+        critic="neighbours", neighbours=env.observation_layout()["neighbours"],
+    )  # fmt: skip
+    with mode:
+        planner = PlannerPolicy(env)
+        td = env.reset()
+        for _ in range(5):
+            td = env.step(planner(td))["next"]
+        critic(planner(td))
     assert not mode.calls, sorted(mode.calls)
 
 

@@ -81,7 +81,7 @@ def distance_field(
             if nd < dist[rr][cc]:
                 dist[rr][cc] = nd
                 heapq.heappush(heap, (nd, rr, cc))
-    return torch.tensor(dist, dtype=torch.float32) * cell_size
+    return torch.tensor(dist, dtype=torch.float32, device=grid.device) * cell_size
 
 
 def descend(

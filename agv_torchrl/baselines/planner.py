@@ -153,8 +153,9 @@ class PlannerPolicy(TensorDictModuleBase):
         layout = floor.layout
         x0, _, _, y1 = layout.bounds
         self.cols, self.rows = round(layout.width / cell_size), round(layout.height / cell_size)
-        xs = x0 + (torch.arange(self.cols) + 0.5) * cell_size
-        ys = y1 - (torch.arange(self.rows) + 0.5) * cell_size
+        host = torch.device("cpu")  # the grid is worked out on the host, once
+        xs = x0 + (torch.arange(self.cols, device=host) + 0.5) * cell_size
+        ys = y1 - (torch.arange(self.rows, device=host) + 0.5) * cell_size
         centres = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1)  # [rows, cols, 2]
         inflate = inflation if inflation is not None else 2 * env.collision_distance
         gap = floor.wall_gap(centres.to(dev)).cpu()

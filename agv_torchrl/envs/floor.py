@@ -76,10 +76,13 @@ class Floor:
         self.cell = float(lookup_cell)
         self.cols = max(1, math.ceil(layout.width / self.cell))
         self.rows = max(1, math.ceil(layout.height / self.cell))
-        xs = x0 + (torch.arange(self.cols) + 0.5) * self.cell
-        ys = y0 + (torch.arange(self.rows) + 0.5) * self.cell
+        # the geometry is worked out once on the host, then moved to ``device``
+        host = torch.device("cpu")
+        xs = x0 + (torch.arange(self.cols, device=host) + 0.5) * self.cell
+        ys = y0 + (torch.arange(self.rows, device=host) + 0.5) * self.cell
         centres = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1).reshape(-1, 2)
-        padded = torch.cat((rects, torch.tensor([_FAR]))) if len(rects) else torch.tensor([_FAR])
+        far = torch.tensor([_FAR], device=host)
+        padded = torch.cat((rects, far)) if len(rects) else far
         if len(rects):
             reach = sensor_range + self.cell * math.sqrt(0.5)
             near = rect_gap(centres, rects) <= reach  # [cells, R]
@@ -88,7 +91,7 @@ class Floor:
             order = (~near).to(torch.int8).argsort(dim=-1, stable=True)[:, :width]
             index = torch.where(near.gather(-1, order), order, len(rects))
         else:
-            index = torch.zeros(len(centres), 1, dtype=torch.int64)
+            index = torch.zeros(len(centres), 1, dtype=torch.int64, device=host)
         self.rectangles = padded.to(device)  # [R + 1, 4], the dummy last
         self.near = index.to(device)  # [cells, width]
 
@@ -98,8 +101,8 @@ class Floor:
                 f"layout {layout.name!r}: its {layout.width} x {layout.height} floor leaves no "
                 f"room {clearance} m clear of the walls"
             )
-        gx = torch.arange(x0 + clearance, x1 - clearance + 1e-6, spacing)
-        gy = torch.arange(y0 + clearance, y1 - clearance + 1e-6, spacing)
+        gx = torch.arange(x0 + clearance, x1 - clearance + 1e-6, spacing, device=host)
+        gy = torch.arange(y0 + clearance, y1 - clearance + 1e-6, spacing, device=host)
         lattice = torch.stack(torch.meshgrid(gx, gy, indexing="xy"), -1).reshape(-1, 2)
         if len(rects):
             lattice = lattice[(rect_gap(lattice, rects) >= clearance).all(-1)]
@@ -118,7 +121,9 @@ class Floor:
         to_station = torch.cdist(lattice, stations)  # [S, stations]
         near_station = to_station <= station_radius
         nearest = to_station.argmin(0)
-        near_station[nearest, torch.arange(self.n_stations)] = True  # one slot each at least
+        near_station[nearest, torch.arange(self.n_stations, device=host)] = (
+            True  # one slot each at least
+        )
         is_goal = near_station.any(-1)
         self.start_slots = lattice[~is_goal].to(device)  # [S0, 2]
         self.goal_slots = lattice[is_goal].to(device)  # [G, 2]

@@ -56,7 +56,7 @@ class MapFormatError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class Layout:
-    """The static geometry of a world.
+    """The static geometry of a world (host data: its tensors live on the CPU).
 
     Args:
         width: floor extent along x (m); the floor is centred on the origin.
@@ -85,7 +85,7 @@ class Layout:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"Layout {side}={value!r}: expected a positive finite number")
         for field, columns in (("rectangles", 4), ("pick", 2), ("drop", 2)):
-            value = torch.as_tensor(getattr(self, field), dtype=torch.float32)
+            value = torch.as_tensor(getattr(self, field), dtype=torch.float32, device="cpu")
             if value.numel() == 0:
                 value = value.reshape(0, columns)
             if value.ndim != 2 or value.shape[1] != columns:
@@ -128,11 +128,11 @@ class Layout:
         if cols < 1 or rows < 1:
             raise ValueError(f"cell_size={cell_size} is larger than the floor")
         x0, _, _, y1 = self.bounds
-        xs = x0 + (torch.arange(cols) + 0.5) * cell_size
-        ys = y1 - (torch.arange(rows) + 0.5) * cell_size
+        xs = x0 + (torch.arange(cols, device="cpu") + 0.5) * cell_size
+        ys = y1 - (torch.arange(rows, device="cpu") + 0.5) * cell_size
         centres = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1)  # [rows, cols, 2]
         if not len(self.rectangles):
-            return torch.zeros(rows, cols, dtype=torch.bool)
+            return torch.zeros(rows, cols, dtype=torch.bool, device="cpu")
         return (rect_gap(centres, self.rectangles) <= 0).any(-1)
 
 
@@ -322,7 +322,7 @@ def read_map(path: str | Path, cell_size: float = 0.1) -> Layout:
         rows.pop()
     if len(rows) != size["height"]:
         raise MapFormatError(f"{path}: height {size['height']} but {len(rows)} rows of cells")
-    grid = torch.zeros(size["height"], size["width"], dtype=torch.bool)
+    grid = torch.zeros(size["height"], size["width"], dtype=torch.bool, device="cpu")
     for r, row in enumerate(rows):
         if len(row) != size["width"]:
             raise MapFormatError(
@@ -477,14 +477,14 @@ def _free_point_near(layout: Layout, side: float) -> list[float]:
     """The free cell centre nearest the middle of the left (``side=-1``) or right edge."""
     cell = min(layout.width, layout.height) / 64
     x0, y0, x1, y1 = layout.bounds
-    xs = torch.arange(x0 + cell / 2, x1, cell)
-    ys = torch.arange(y0 + cell / 2, y1, cell)
+    xs = torch.arange(x0 + cell / 2, x1, cell, device="cpu")
+    ys = torch.arange(y0 + cell / 2, y1, cell, device="cpu")
     points = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1).reshape(-1, 2)
     if len(layout.rectangles):
         points = points[(rect_gap(points, layout.rectangles) > cell).all(-1)]
     if not len(points):
         raise ValueError(f"layout {layout.name!r} has no free room for a station")
-    goal = torch.tensor([side * layout.width / 2, 0.0])
+    goal = torch.tensor([side * layout.width / 2, 0.0], device="cpu")
     return points[(points - goal).norm(dim=-1).argmin()].tolist()
 
 
