@@ -47,7 +47,6 @@ import platform
 import time
 import warnings
 from collections.abc import Callable
-from pathlib import Path
 
 import torch
 from torchrl.envs import EnvBase
@@ -140,15 +139,16 @@ def make_agv(num_envs: int, n_agents: int, *, lockstep: bool = False, before: bo
 
 
 def make_warehouse(num_envs: int, n_agents: int) -> AGVEnv:
-    """AGVEnv of the ``env=warehouse_{n_agents}`` preset (its YAML file, without the schema)."""
-    from omegaconf import OmegaConf
+    """AGVEnv of the ``env=warehouse_{n_agents}`` preset, with the env's own rules of the world.
 
-    path = Path(__file__).resolve().parents[1] / "conf" / "env" / f"warehouse_{n_agents}.yaml"
-    if not path.is_file():
-        raise SystemExit(f"--warehouse --agents {n_agents}: no preset {path}")
-    preset = OmegaConf.to_container(OmegaConf.load(path))
-    preset.pop("defaults", None)
-    return AGVEnv(num_envs=num_envs, seed=0, **preset)
+    ``env_rules=paper`` keeps ``collision_response``, ``proximity_weight`` and
+    ``action_mask`` at AGVEnv's defaults, as the arena rows do.
+    """
+    from agv_torchrl.config import compose_config
+    from agv_torchrl.training.builders import make_env
+
+    cfg = compose_config([f"env=warehouse_{n_agents}", "env_rules=paper"])
+    return make_env(cfg, num_envs=num_envs, seed=0)
 
 
 def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None):

@@ -7,8 +7,8 @@
     # a GIF of one held-out world of a preset driven by a policy
     python benchmarks/warehouse_baselines.py gif --preset warehouse_8 --out docs/img/warehouse_8.gif
 
-``evaluate`` builds each ``env=PRESET`` (``conf/env/PRESET.yaml``) under the
-package's default rules of the world (``env_rules=safe``: a collision halts the
+``evaluate`` builds each ``env=PRESET``'s env as ``agv-train`` does
+(``compose_config`` and ``make_env``), under the package's default rules of the world (``env_rules=safe``: a collision halts the
 AGV, ``proximity_weight=10``), on held-out worlds (seed ``--seed``, the package's
 evaluation seed, disjoint from training seeds), for ``ceil(--agv-episodes / n)``
 worlds: the lifelong equivalent of ``--agv-episodes`` AGV-episodes of
@@ -28,15 +28,15 @@ from collections import defaultdict
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
 from agv_torchrl.analysis.report import mean_ci
 from agv_torchrl.baselines import PlannerPolicy, PotentialFieldPolicy
+from agv_torchrl.config import compose_config
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.metrics import fleet_metrics
+from agv_torchrl.training.builders import make_env
 
 RESULTS = Path(__file__).with_name("warehouse_results.jsonl")
-CONF = Path(__file__).resolve().parents[1] / "conf"
 PRESETS = ("warehouse_8", "warehouse_16", "warehouse_32", "warehouse_64", "warehouse_map")
 POLICIES = {"planner": PlannerPolicy, "potential_field": PotentialFieldPolicy}
 METRICS = (
@@ -49,37 +49,30 @@ METRICS = (
 )
 
 
-def preset(name: str) -> dict:
-    """The env keys of ``conf/env/NAME.yaml`` under the default rules (``conf/env_rules/safe.yaml``)."""
-    keys = {}
-    for path in (CONF / "env" / f"{name}.yaml", CONF / "env_rules" / "safe.yaml"):
-        if not path.is_file():
-            raise SystemExit(f"no preset {path}")
-        values = OmegaConf.to_container(OmegaConf.load(path))
-        values.pop("defaults", None)
-        keys.update(values)
-    return keys
+def preset_env(name: str, *, num_envs: int, seed: int) -> AGVEnv:
+    """``agv-train env=NAME``'s env (the default rules of the world included), episodes of ``max_steps``."""
+    cfg = compose_config([f"env={name}"])
+    return make_env(cfg, num_envs=num_envs, seed=seed, terminate_on_completion=False)
 
 
 def evaluate(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     for name in args.presets:
-        keys = preset(name)
-        worlds = math.ceil(args.agv_episodes / keys["n_agents"])
+        worlds = math.ceil(args.agv_episodes / compose_config([f"env={name}"]).env.n_agents)
         for label in args.policies:
-            env = AGVEnv(num_envs=worlds, seed=args.seed, terminate_on_completion=False, **keys)
+            env = preset_env(name, num_envs=worlds, seed=args.seed)
             policy = POLICIES[label](env)
             start = time.perf_counter()
             with torch.no_grad():
-                rollout = env.rollout(keys["max_steps"], policy, break_when_any_done=False)
+                rollout = env.rollout(env.max_steps, policy, break_when_any_done=False)
             seconds = time.perf_counter() - start
             metrics = fleet_metrics(rollout)
             row = {
                 "preset": name,
                 "policy": label,
-                "n_agents": keys["n_agents"],
-                "layout": keys["layout"],
-                "max_steps": keys["max_steps"],
+                "n_agents": env.n_agents,
+                "layout": env.layout.name,
+                "max_steps": env.max_steps,
                 "worlds": worlds,
                 "seed": args.seed,
                 "seconds": round(seconds, 1),
@@ -160,9 +153,8 @@ def plot(rows: dict, path: Path) -> None:
 def gif(args: argparse.Namespace) -> None:
     from agv_torchrl.envs.rendering import render_frames, write_gif
 
-    keys = preset(args.preset)
-    env = AGVEnv(num_envs=1, seed=args.seed, terminate_on_completion=False, **keys)
-    steps = args.steps or keys["max_steps"]
+    env = preset_env(args.preset, num_envs=1, seed=args.seed)
+    steps = args.steps or env.max_steps
     with torch.no_grad():
         rollout = env.rollout(steps, POLICIES[args.policy](env), break_when_any_done=False)
     frames = render_frames(rollout, size=args.size, **env.render_options)

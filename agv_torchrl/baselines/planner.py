@@ -72,10 +72,7 @@ class PlannerPolicy(TensorDictModuleBase):
             of a moving higher-priority one.
         keep_right: with another AGV within ``pass_radius`` ahead, the waypoint
             moves right by this share of its distance.
-        pass_radius: see ``keep_right``; crowded means another AGV within half of it.
-        jitter: the probability that a crowded AGV takes a random allowed action
-            (0: deterministic, the default).
-        seed: seed of the jitter's generator.
+        pass_radius: see ``keep_right``.
         lane_penalty: the extra cost of a move on the left half of a corridor.
         action_key: where the action is written.
 
@@ -101,9 +98,7 @@ class PlannerPolicy(TensorDictModuleBase):
         yield_radius: float = 0.15,
         keep_right: float = 0.5,
         pass_radius: float = 0.4,
-        jitter: float = 0.0,
         lane_penalty: float = 3.0,
-        seed: int = 0,
         action_key: NestedKey = ("agents", "action"),
     ) -> None:
         super().__init__()
@@ -145,8 +140,6 @@ class PlannerPolicy(TensorDictModuleBase):
         self.yield_radius = yield_radius
         self.keep_right = keep_right
         self.pass_radius = pass_radius
-        self.jitter = jitter
-        self.rng = torch.Generator(device=env.device).manual_seed(seed)
         self.cell = float(cell_size)
 
         floor, dev = env.floor, env.device
@@ -339,14 +332,6 @@ class PlannerPolicy(TensorDictModuleBase):
             (nxt_heading.cos(), nxt_heading.sin()), -1
         )
         score = torch.where(boxed, -self.env_floor.static_gap(probe), score)
-        if n > 1 and self.jitter > 0:
-            # crowded AGVs (another within pass_radius / 2) sometimes take a random allowed
-            # action instead: a cluster that blocks itself jiggles apart (seeded: reproducible)
-            crowded = (gaps.amin(-1).amin(-1) < self.pass_radius / 2).unsqueeze(-1)
-            u = torch.rand(score.shape[:-1], generator=self.rng, device=score.device)
-            noise = torch.rand(score.shape, generator=self.rng, device=score.device)
-            jiggle = crowded & (u < self.jitter).unsqueeze(-1)
-            score = torch.where(jiggle, noise, score)
         choice = score.masked_fill(~mask, math.inf).argmin(-1)
         if self.categorical:
             action = choice

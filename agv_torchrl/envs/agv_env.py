@@ -379,6 +379,12 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             self._ray_offsets = torch.arange(n_rays, device=device) * (2 * math.pi / max(n_rays, 1))
             own = torch.arange(n_agents, device=device).view(1, n_agents, 1)
             self._own_index = own.expand(num_envs, n_agents, n_neighbours)
+            # the radii of the discs the rays meet: the obstacles, then the nearest AGVs
+            self._ray_radii = torch.tensor(
+                [self.collision_distance] * n_obstacles
+                + [self.agent_collision_distance] * min(n_neighbours, n_agents - 1),
+                device=device,
+            )
         self.draw_ahead = bool(draw_ahead)
         self._ahead: dict[str, torch.Tensor] | None = None  # worlds drawn ahead, see _take
         self._ahead_used = 0
@@ -880,7 +886,6 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         seen = rel.gather(-1, index) * turn
         parts.append(torch.stack((seen.real, seen.imag, dist.gather(-1, index)), -1).flatten(2))
         discs = [torch.view_as_real(rel[..., 1 : 1 + M] + torch.view_as_complex(w.pos)[..., None])]
-        radii = [torch.full((M,), self.collision_distance, device=self.device)]
         kk = min(self.n_neighbours, n - 1)
         neighbours = torch.zeros(B, n, NEIGHBOUR_FEATURES * self.n_neighbours, device=self.device)
         neighbour_index = self._own_index.clone()
@@ -909,7 +914,6 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             neighbours[..., : NEIGHBOUR_FEATURES * kk] = feats.flatten(2)
             neighbour_index[..., :kk] = other.view(B, n, kk)
             discs.append(torch.view_as_real(near + torch.view_as_complex(w.pos)[..., None]))
-            radii.append(torch.full((kk,), self.agent_collision_distance, device=self.device))
         if self.n_rays:
             angles = w.heading.unsqueeze(-1) + self._ray_offsets
             parts.append(
@@ -918,7 +922,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                     angles,
                     max_range=self.sensor_range,
                     discs=torch.cat(discs, -2),
-                    radius=torch.cat(radii),
+                    radius=self._ray_radii,
                 )
             )
         parts.append(neighbours)
