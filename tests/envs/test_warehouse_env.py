@@ -16,6 +16,7 @@ from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.agv_env import NEIGHBOUR_FEATURES
 from agv_torchrl.envs.dynamics import unicycle_step
 from agv_torchrl.envs.layout import Layout, load_layout, write_map
+from agv_torchrl.envs.metrics import fleet_metrics
 from agv_torchrl.envs.rendering import render_frames, render_state
 from agv_torchrl.training.evaluation import evaluate_policy
 
@@ -182,6 +183,31 @@ class TestLifelong:
         td = env.rollout(30, PlannerPolicy(env), break_when_any_done=False)
         assert not td["next", "terminated"].any()
         assert td["next", "truncated"][:, -1].all()
+
+
+class TestFleetMetrics:
+    def test_they_add_up_from_the_per_step_flags(self):
+        env = AGVEnv(num_envs=8, n_agents=6, tasks="lifelong", max_steps=60, seed=2, **SMALL)
+        env.terminate_on_completion = False
+        torch.manual_seed(0)
+        rollout = env.rollout(60, break_when_any_done=False)  # random actions: they touch things
+        m = fleet_metrics(rollout)
+        info = rollout["next", "agents", "info"]
+        steps = 60 * 6
+        torch.testing.assert_close(m["collision_rate"], info["collided"].sum((1, 2)) / steps)
+        torch.testing.assert_close(
+            m["static_collision_rate"], info["collided_static"].sum((1, 2)) / steps
+        )
+        assert (m["static_collision_rate"] > 0).any()
+        stalled = ((info["speed"] == 0) & (info["reached"] == 0)).float().sum((1, 2)) / steps
+        torch.testing.assert_close(m["stall_rate"], stalled)
+        torch.testing.assert_close(
+            m["throughput"], 100 * info["tasks_completed"][:, -1].sum(-1) / steps
+        )
+
+    def test_the_open_arena_has_no_fleet_metrics(self):
+        with pytest.raises(KeyError, match="a world with a layout"):
+            fleet_metrics(AGVEnv(num_envs=2, seed=0).rollout(3))
 
 
 class TestTorchRL:
