@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from agv_torchrl.baselines.teacher import TEACHERS
 from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
 from agv_torchrl.envs.params import AGVEnvParams, scenario_fields
 from agv_torchrl.modules.critics import CRITICS
@@ -84,6 +85,9 @@ class AlgoConfig:
     tau: float = 0.01
     max_grad_norm: float = 0.5
     logit_penalty: float = 1e-3
+    teacher: str = "none"
+    imitation: float = 0.0
+    teacher_share: float = 0.0
 
     def __post_init__(self) -> None:
         _choice("algo.name", self.name, ALGORITHMS)
@@ -115,6 +119,24 @@ class AlgoConfig:
             raise ValueError(
                 f"algo.noise_sigma={self.noise_sigma!r}, algo.logit_penalty="
                 f"{self.logit_penalty!r}: expected finite values >= 0"
+            )
+        _choice("algo.teacher", self.teacher, TEACHERS)
+        if not 0 <= self.imitation < math.inf:
+            raise ValueError(f"algo.imitation={self.imitation!r}: expected a finite value >= 0")
+        if (self.teacher == "none") != (self.imitation == 0):
+            raise ValueError(
+                f"algo.teacher={self.teacher!r} with algo.imitation={self.imitation!r}: a teacher "
+                "needs an imitation weight > 0 and an imitation weight needs a teacher (one of "
+                f"{TEACHERS[1:]}); set both, or algo.teacher=none algo.imitation=0"
+            )
+        if not 0 <= self.teacher_share <= 1:
+            raise ValueError(
+                f"algo.teacher_share={self.teacher_share!r}: expected a probability in [0, 1]"
+            )
+        if self.teacher_share and self.teacher == "none":
+            raise ValueError(
+                f"algo.teacher_share={self.teacher_share!r} with algo.teacher='none': the share "
+                f"of AGV-steps a teacher drives needs a teacher (one of {TEACHERS[1:]})"
             )
 
 
@@ -331,6 +353,18 @@ class Config:
             raise ValueError(
                 f"train.batch_size={train.batch_size!r}: expected at most buffer.capacity="
                 f"{capacity!r} (an update samples train.batch_size transitions from the buffer)"
+            )
+        teacher = self.algo.teacher
+        if teacher != "none" and self.env.continuous_actions:
+            raise ValueError(
+                f"algo.teacher={teacher!r} with env.continuous_actions=true: a teacher picks rows "
+                "of the action table; train continuous actions without one (agv-train: "
+                "teacher=none env_rules=stop)"
+            )
+        if teacher == "planner" and self.env.layout is None:
+            raise ValueError(
+                "algo.teacher='planner' plans on a layout's grid: use env=warehouse_N (or set "
+                "env.layout), or teacher=potential_field"
             )
 
     def to_dict(self) -> dict:

@@ -3,18 +3,26 @@
 defaults:
   - config_schema
   - env: dual_agv
-  # the rules of the world: safe (a collision halts the AGV; the default), shield or paper
+  # the rules of the world: safe (a collision halts the AGV, the clearance reading; the
+  # default), stop (the same without the reading), shield or paper
   - env_rules: safe
   # each algo preset picks its buffer (override it with buffer=...); without an algo
   # ('~algo') the schema's maddpg_per trains, so its rank buffer is the default here
   - buffer: rank
   - algo: maddpg_per
+  # who teaches the actor (after algo, whose schema defaults it overrides): potential_field
+  # (the default), planner (warehouses) or none (learning alone; the paper presets)
+  - teacher: potential_field
   - logger: none     # metrics.csv only; logger=csv|tensorboard|wandb adds a TorchRL logger
   - _self_
 
 seed: 0
 device: cpu
 resume: null
+# the default budget: with the teacher the default setup has converged by then
+# (docs/results.md#safe-agvs); the paper presets keep the paper's 30000 (5000 for one AGV)
+train:
+  episodes: 12000
 
 hydra:
   callbacks:

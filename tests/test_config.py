@@ -6,6 +6,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from agv_torchrl.config import (
+    AlgoConfig,
     Config,
     EnvConfig,
     config_dir,
@@ -102,8 +103,30 @@ class TestRulesOfTheWorld:
 
     def test_continuous_actions_under_the_shield_say_how_to_train_them(self):
         with pytest.raises(ValueError, match="env.action_mask=false"):
-            to_config(_compose("env_rules=shield", "env.continuous_actions=true"))
-        assert to_config(_compose("env.continuous_actions=true"))
+            to_config(_compose("env_rules=shield", "env.continuous_actions=true", "teacher=none"))
+        # the default rules' clearance reading and teacher need table rows: each names the fix
+        with pytest.raises(ValueError, match="teacher=none env_rules=stop"):
+            to_config(_compose("env.continuous_actions=true"))
+        with pytest.raises(
+            ValueError, match="env.clearance_horizon=6.*env_rules=stop teacher=none"
+        ):
+            to_config(_compose("teacher=none", "env.continuous_actions=true"))
+        with pytest.raises(ValueError, match="algo.teacher='potential_field'.*teacher=none"):
+            to_config(_compose("env_rules=stop", "env.continuous_actions=true"))
+        assert to_config(_compose("env_rules=stop", "teacher=none", "env.continuous_actions=true"))
+
+    def test_the_default_run_is_taught_and_the_paper_presets_are_not(self):
+        algo = to_config(_compose()).algo
+        assert (algo.teacher, algo.imitation, algo.teacher_share) == ("potential_field", 10, 0.25)
+        for preset in ("paper_single", "paper_dual", "paper_quad"):
+            cfg = to_config(_compose(f"+experiment={preset}"))
+            assert (cfg.algo.teacher, cfg.algo.imitation, cfg.algo.teacher_share) == ("none", 0, 0)
+            assert cfg.algo == AlgoConfig(name=cfg.algo.name, centralised=cfg.algo.centralised)
+
+    def test_the_planner_teaches_only_on_a_layout(self):
+        with pytest.raises(ValueError, match="algo.teacher='planner' plans on a layout"):
+            to_config(_compose("teacher=planner"))
+        assert to_config(_compose("env=warehouse_8", "teacher=planner")).algo.teacher == "planner"
 
     def test_a_user_override_wins_over_the_rules(self):
         env = to_config(_compose("env.collision_response=terminate")).env
@@ -182,7 +205,8 @@ class TestRecordedAlgorithm:
         from agv_torchrl.config import AlgoConfig, BufferConfig
 
         cfg = to_config(_compose("~algo"))
-        assert cfg.algo == AlgoConfig() and cfg.algo.name == "maddpg_per"
+        taught = dict(teacher="potential_field", imitation=10.0, teacher_share=0.25)  # teacher=
+        assert cfg.algo == AlgoConfig(**taught) and cfg.algo.name == "maddpg_per"
         assert cfg.buffer == BufferConfig() and cfg.buffer.sampler == "rank"
 
     @pytest.mark.parametrize(

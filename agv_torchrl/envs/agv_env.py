@@ -160,6 +160,14 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         n_neighbours: how many nearest AGVs each AGV observes (layouts only).
         station_radius: the free slots within this distance of a station are
             its goal slots (layouts only).
+        clearance_horizon: ``H > 0`` adds a clearance reading per row of the
+            action table to the observation (``observation_layout()["clearance"]``):
+            the least free distance (distance minus the collision distance) to any
+            obstacle, other AGV, shelf or wall over the next ``H`` steps if the AGV
+            held that row (its arc under the env's own unicycle step; obstacles
+            move at their velocity, other AGVs are taken where they are), read up
+            to ``sensor_range``; ``<= 0`` means that row touches something within
+            ``H`` steps. ``0`` (default): no reading. Discrete unicycle actions only.
         terminate_on_completion: end the episode (``terminated``) once every AGV
             has reached its target; with ``False`` every episode lasts
             ``max_steps`` steps (parked AGVs wait), which keeps batched worlds in
@@ -236,6 +244,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         sensor_range: float = 1.0,
         n_neighbours: int = 4,
         station_radius: float = 0.35,
+        clearance_horizon: int = 0,
         terminate_on_completion: bool = True,
         action_mask: bool = False,
         validate_actions: bool = True,
@@ -251,6 +260,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         check_int("max_steps", max_steps, 1)
         check_int("n_rays", n_rays, 0)
         check_int("n_neighbours", n_neighbours, 0)
+        check_int("clearance_horizon", clearance_horizon, 0)
         if tasks not in TASKS:
             raise ValueError(f"tasks={tasks!r}: expected one of {TASKS}")
         floor_layout = load_layout(layout)
@@ -269,6 +279,14 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         if collision_response not in COLLISION_RESPONSES:
             raise ValueError(
                 f"collision_response={collision_response!r}: expected one of {COLLISION_RESPONSES}"
+            )
+        if clearance_horizon and (continuous_actions or kinematics != "unicycle"):
+            raise ValueError(
+                f"clearance_horizon={clearance_horizon!r} reads the arcs of the action table's "
+                f"rows under the unicycle model: it needs discrete actions and "
+                f"kinematics='unicycle' (got continuous_actions={continuous_actions!r}, "
+                f"kinematics={kinematics!r}); use clearance_horizon=0 (agv-train: "
+                "env_rules=stop teacher=none, or env.clearance_horizon=0)"
             )
         if continuous_actions and categorical_actions:
             raise ValueError(
@@ -356,6 +374,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self.n_rays = n_rays
         self.sensor_range = float(sensor_range)
         self.n_neighbours = n_neighbours
+        self.clearance_horizon = clearance_horizon
         self.floor = (
             None
             if floor_layout is None
@@ -483,6 +502,11 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 "neighbours": NEIGHBOUR_FEATURES * self.n_neighbours,
                 "carrying" if self.tasks == "lifelong" else "parked": 1,
             }
+        if self.clearance_horizon:
+            # before the flags: one reading per row of the action table
+            flag_sizes = {k: sizes.pop(k) for k in ("parked", "carrying") if k in sizes}
+            sizes["clearance"] = self.action_table.shape[0]
+            sizes.update(flag_sizes)
         if self.collision_response != "none":
             sizes["stopped"] = 1
         layout, start = {}, 0
@@ -586,6 +610,15 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self._target_index = torch.zeros(B, n, 1, dtype=torch.int64, device=dev)
         self._agent_index = torch.arange(1 + M, M + n, device=dev).expand(B, n, n - 1)
         self._sizes = (torch.Size([B]), torch.Size([B, n]), torch.Size([B, M]))
+        if self.clearance_horizon:
+            # each row's arc from the origin, heading 0, under the env's own step: [A, H]
+            speed, omega = self.action_table.unbind(-1)
+            at, heading, arc = torch.zeros(len(speed), 2, device=dev), torch.zeros_like(speed), []
+            for _ in range(self.clearance_horizon):
+                at, heading = unicycle_step(at, heading, speed, omega, self.dt)
+                arc.append(torch.view_as_complex(at.contiguous()))
+            self._arcs = torch.stack(arc, -1)
+            self._steps_ahead = torch.arange(1, self.clearance_horizon + 1, device=dev) * self.dt
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
@@ -928,6 +961,30 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         parts.append(neighbours)
         return torch.cat(parts, -1), neighbour_index
 
+    def _clearance(self, unit: torch.Tensor) -> torch.Tensor:
+        """Each AGV's least free distance along each row's arc over the horizon ``[B, n, A]``."""
+        w, n = self._world, self.n_agents
+        # the arcs placed at each AGV's pose, as complex points: [B, n, A, H]
+        arcs = torch.view_as_complex(w.pos)[..., None, None] + self._arcs * unit[..., None, None]
+        free = torch.full(arcs.shape[:-1], self.sensor_range, device=self.device)
+        if w.obstacles.shape[1]:
+            # obstacles where their velocity takes them at each step: [B, M, H]
+            ahead = (
+                torch.view_as_complex(w.obstacles)[..., None]
+                + torch.view_as_complex(w.obstacle_vel)[..., None] * self._steps_ahead
+            )
+            gap = (arcs[:, :, :, None] - ahead[:, None, None]).abs()  # [B, n, A, M, H]
+            gap = gap.amin(-1) - self.collision_distance
+            free = torch.minimum(free, gap.amin(-1))
+        if n > 1:
+            others = torch.view_as_complex(w.pos)[:, self._others]  # [B, n, n - 1]
+            gap = (arcs[..., None] - others[:, :, None, None]).abs()  # [B, n, A, H, n - 1]
+            free = torch.minimum(free, gap.amin((-2, -1)) - self.agent_collision_distance)
+        if self.floor is not None:
+            static = self.floor.static_gap(torch.view_as_real(arcs))  # [B, n, A, H]
+            free = torch.minimum(free, static.amin(-1) - self.collision_distance)
+        return free
+
     def _observe(
         self,
         rel: torch.Tensor,
@@ -958,6 +1015,8 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             own = own[1:]  # no world position
             bodies, neighbour_index = self._local_view(rel, dist, unit)
             flags = [w.stage.unsqueeze(-1).to(parked.dtype) if self.tasks == "lifelong" else parked]
+        if self.clearance_horizon:
+            bodies = torch.cat((bodies, self._clearance(unit)), -1)
         if self.collision_response != "none":
             flags.append(w.stopped.unsqueeze(-1).to(parked.dtype))
         observation = torch.cat((*own, bodies, *flags), -1)

@@ -33,6 +33,12 @@ class MADDPGLoss(DDPGLoss):
       the buffer under ``("agents", "neighbour_action")``.
     * ``logit_penalty * mean(logits ** 2)`` is added to the actor loss (the
       original MADDPG's regulariser of discrete actors).
+    * ``imitation_weight * CE(logits, teacher)`` is added to the actor loss
+      where the batch holds a scripted teacher's choice under
+      ``("agents", "teacher_action")`` (see
+      :mod:`agv_torchrl.baselines.teacher`): the cross-entropy between each
+      AGV's logits and the teacher's row of the action table, per AGV and
+      importance-weighted like the other terms. Discrete actors only.
 
     Args:
         actor_network: the actor (writes ``("agents", "action")``).
@@ -42,6 +48,8 @@ class MADDPGLoss(DDPGLoss):
         actor_update: ``"joint"`` or ``"per_agent"``.
         centralised: whether the critic is centralised (``per_agent`` needs it to matter).
         logit_penalty: weight of the logit regulariser (discrete actors).
+        imitation_weight: weight of the cross-entropy to the teacher's choice
+            (``0``: no imitation term; the batch needs no teacher key).
         loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"``.
 
     Keys are TorchRL's (``loss.set_keys(...)``): those of ``DDPGLoss``, set to
@@ -76,12 +84,15 @@ class MADDPGLoss(DDPGLoss):
             neighbour_index: a critic that reads it is a neighbour critic.
             neighbour_action: where the per-AGV update hands a neighbour critic the
                 buffer's actions of the neighbours.
+            teacher_action: a scripted teacher's choice (``int64 [*B, n_agents]``),
+                read by the imitation term.
         """
 
         action: NestedKey = ("agents", "action")
         logits: NestedKey = ("agents", "logits")
         neighbour_index: NestedKey = ("agents", "neighbour_index")
         neighbour_action: NestedKey = ("agents", "neighbour_action")
+        teacher_action: NestedKey = ("agents", "teacher_action")
 
     default_keys = _AcceptedKeys
 
@@ -95,6 +106,7 @@ class MADDPGLoss(DDPGLoss):
         actor_update: str = "per_agent",
         centralised: bool = True,
         logit_penalty: float = 0.0,
+        imitation_weight: float = 0.0,
         loss_function: str = "l2",
     ) -> None:
         if actor_update not in ACTOR_UPDATES:
@@ -103,6 +115,8 @@ class MADDPGLoss(DDPGLoss):
             raise ValueError(f"gamma={gamma!r}: expected a value in [0, 1]")
         if logit_penalty < 0:
             raise ValueError(f"logit_penalty={logit_penalty!r}: expected >= 0")
+        if not 0.0 <= imitation_weight < float("inf"):
+            raise ValueError(f"imitation_weight={imitation_weight!r}: expected a finite value >= 0")
         super().__init__(
             actor_network,
             value_network,
@@ -126,6 +140,7 @@ class MADDPGLoss(DDPGLoss):
         self.actor_update = actor_update
         self.centralised = centralised
         self.logit_penalty = logit_penalty
+        self.imitation_weight = imitation_weight
 
     def _reduce(self, loss: torch.Tensor, tensordict: TensorDictBase) -> torch.Tensor:
         """The per-AGV losses ``[batch, n_agents]``, importance-weighted by ``[batch]`` weights."""
@@ -186,7 +201,34 @@ class MADDPGLoss(DDPGLoss):
             penalty = logits.pow(2).mean()
             loss = loss + self.logit_penalty * penalty
             metadata["logit_penalty"] = penalty.detach()
+        if self.imitation_weight:
+            imitation, agreement = self._imitation(logits, tensordict)
+            loss = loss + self.imitation_weight * imitation
+            metadata["imitation"] = imitation.detach()
+            metadata["teacher_agreement"] = agreement
         return loss, metadata
+
+    def _imitation(
+        self, logits: torch.Tensor | None, tensordict: TensorDictBase
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The importance-weighted cross-entropy to the teacher, and the share of agreement."""
+        key = self.tensor_keys.teacher_action
+        if logits is None:
+            raise ValueError(
+                f"imitation_weight={self.imitation_weight!r} needs a discrete actor that writes "
+                f"its logits under {self.tensor_keys.logits!r}"
+            )
+        teacher = tensordict.get(key, None)
+        if teacher is None:
+            raise KeyError(
+                f"imitation_weight={self.imitation_weight!r} but the batch has no {key!r}: label "
+                "the collected steps with agv_torchrl.baselines.label_teacher_actions"
+            )
+        ce = torch.nn.functional.cross_entropy(
+            logits.flatten(0, -2), teacher.flatten(), reduction="none"
+        ).reshape(teacher.shape)  # [B, n]
+        agreement = (logits.detach().argmax(-1) == teacher).float().mean()
+        return self._reduce(ce, tensordict), agreement
 
     def _per_agent_value(
         self, td_copy: TensorDictBase, buffer_action: torch.Tensor

@@ -12,9 +12,10 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.data import TensorDictReplayBuffer
 
+from agv_torchrl.baselines import make_teacher
 from agv_torchrl.config import Config
 from agv_torchrl.data import make_replay_buffer
 from agv_torchrl.envs import AGVEnv
@@ -66,12 +67,15 @@ class Learner:
         critic: the Q network(s) (writes ``("agents", "state_action_value")``).
         loss: the :class:`~agv_torchrl.objectives.MADDPGLoss` holding the
             trained parameters and their targets.
+        teacher: the scripted controller whose choices the actor imitates
+            (``algo.teacher``; see :mod:`agv_torchrl.baselines.teacher`), or ``None``.
     """
 
     actor: TensorDictModule
     explore: TensorDictModule
     critic: TensorDictModule
     loss: MADDPGLoss
+    teacher: TensorDictModuleBase | None = None
 
 
 def make_learner(cfg: Config, env: AGVEnv) -> Learner:
@@ -126,8 +130,10 @@ def make_learner(cfg: Config, env: AGVEnv) -> Learner:
             actor_update=algo.actor_update,
             centralised=algo.centralised,
             logit_penalty=0.0 if env.continuous_actions else algo.logit_penalty,
+            imitation_weight=algo.imitation,
         )
-    return Learner(actor=actor, explore=explore, critic=critic, loss=loss)
+        teacher = make_teacher(algo.teacher, env)
+    return Learner(actor=actor, explore=explore, critic=critic, loss=loss, teacher=teacher)
 
 
 def make_optimizers(cfg: Config, loss: MADDPGLoss) -> tuple[torch.optim.Adam, torch.optim.Adam]:

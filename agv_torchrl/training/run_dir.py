@@ -62,6 +62,9 @@ METRIC_COLUMNS = (
     "eval_reward",
     "eval_coverage",
     "eval_collision_rate",
+    # with a teacher (algo.teacher): the share of replayed AGV-steps where the actor's
+    # arg-max is the teacher's choice
+    "teacher_agreement",
 )
 
 

@@ -28,6 +28,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import SoftUpdate
 from torchrl.record.loggers import get_logger
 
+from agv_torchrl.baselines import TeacherMix
 from agv_torchrl.config import Config
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.metrics import episode_metrics, summarize
@@ -214,11 +215,12 @@ class Trainer:
 
     def _setup_learner(self) -> None:
         learner = make_learner(self.cfg, self.env)
-        self.actor, self.explore, self.critic, self.loss = (
+        self.actor, self.explore, self.critic, self.loss, self.teacher = (
             learner.actor,
             learner.explore,
             learner.critic,
             learner.loss,
+            learner.teacher,
         )
         self.target_updater = SoftUpdate(self.loss, tau=self.cfg.algo.tau)
         self.optim_actor, self.optim_critic = make_optimizers(self.cfg, self.loss)
@@ -229,9 +231,12 @@ class Trainer:
         self.buffer = make_buffer(self.cfg, generator=self.buffer_rng)
 
     def _setup_collector(self) -> None:
+        policy = self.explore
+        if self.teacher is not None:  # labels every step; drives a share of the AGV-steps
+            policy = TeacherMix(policy, self.teacher, share=self.cfg.algo.teacher_share)
         self.collector = Collector(
             self.env,
-            self.explore,
+            policy,
             frames_per_batch=self.frames_per_batch,
             total_frames=-1,
             reset_at_each_iter=True,
@@ -358,10 +363,13 @@ class Trainer:
         with self._timed("priority"):
             self.buffer.update_tensordict_priority(batch)
         self.counters.updates += 1
-        return {
+        out = {
             "loss_actor": losses["loss_actor"].item(),
             "loss_value": losses["loss_value"].item(),
         }
+        if "teacher_agreement" in losses:
+            out["teacher_agreement"] = losses["teacher_agreement"].item()
+        return out
 
     @contextmanager
     def _timed(self, name: str):
@@ -414,8 +422,8 @@ class Trainer:
         if losses:
             # the collector runs its own copy of the policy: hand it the new weights
             self.collector.update_policy_weights_()
-            row["loss_actor"] = sum(x["loss_actor"] for x in losses) / len(losses)
-            row["loss_value"] = sum(x["loss_value"] for x in losses) / len(losses)
+            for key in losses[0]:
+                row[key] = sum(x[key] for x in losses) / len(losses)
         row["updates"] = self.counters.updates
         return row
 

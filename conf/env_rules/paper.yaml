@@ -5,3 +5,4 @@
 action_mask: false
 collision_response: none
 proximity_weight: 1.0
+clearance_horizon: 0

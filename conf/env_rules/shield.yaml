@@ -4,3 +4,4 @@
 action_mask: true
 collision_response: none
 proximity_weight: 1.0
+clearance_horizon: 0

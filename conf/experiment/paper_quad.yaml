@@ -4,6 +4,7 @@
 defaults:
   - override /env: quad_agv
   - override /env_rules: paper
+  - override /teacher: none
 train:
   episodes: 30000
 eval:

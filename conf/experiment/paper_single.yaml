@@ -5,6 +5,7 @@
 defaults:
   - override /env: single_agv
   - override /env_rules: paper
+  - override /teacher: none
 train:
   episodes: 5000
   # a departure: 4 updates per 100 transitions. The paper does not give its update
