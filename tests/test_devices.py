@@ -59,7 +59,12 @@ class FactoriesWithoutDevice(TorchFunctionMode):
     "variant",
     [
         {},
-        {"collision_response": "stop", "action_mask": True, "draw_ahead": False},
+        {
+            "collision_response": "stop",
+            "action_mask": True,
+            "draw_ahead": False,
+            "clearance_horizon": 6,
+        },
         {"n_agents": 4, "kinematics": "bicycle", "continuous_actions": True},
         {"categorical_actions": True, "collision_response": "terminate"},
         # a warehouse world: the floor's lookups, rays, neighbours, lifelong tasks, the shield
@@ -71,6 +76,7 @@ class FactoriesWithoutDevice(TorchFunctionMode):
             "tasks": "lifelong",
             "action_mask": True,
             "collision_response": "stop",
+            "clearance_horizon": 4,
         },
     ],
 )

@@ -42,13 +42,21 @@ class TestCommandLine:
             assert (run / name).exists(), name
         assert "metrics.csv" in out.stderr + out.stdout
 
-    def test_a_warehouse_preset_trains_end_to_end(self, tmp_path):
-        args = [*TINY, "env=warehouse_8", "env.max_steps=20", f"hydra.run.dir={tmp_path}/run"]
+    def test_the_warehouse_experiment_trains_end_to_end(self, tmp_path):
+        # +experiment=warehouse: warehouse_8, the neighbour critic, a shared actor, the planner
+        # teaching; the budget made tiny on the command line
+        args = ["+experiment=warehouse", *TINY, "env.max_steps=20", f"hydra.run.dir={tmp_path}/run"]
         out = _run(args, cwd=tmp_path)
         assert out.returncode == 0, out.stderr[-2000:]
         summary = json.loads((tmp_path / "run" / "eval.json").read_text())
         assert summary["episodes"] == 8 and 0 <= summary["stall_rate"] <= 1
         assert "throughput" in summary
+        config = (tmp_path / "run" / ".hydra" / "config.yaml").read_text()
+        for line in ("critic: neighbours", "share_params: true", "teacher: planner"):
+            assert line in config, line
+        rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+        agreement = [r.split(",")[-1] for r in rows[1:]]
+        assert any(0 <= float(a) <= 1 for a in agreement if a), agreement
 
     def test_validation_error_exits_nonzero_with_the_value(self, tmp_path):
         out = _run(["env.n_agents=0", f"hydra.run.dir={tmp_path}/bad"], cwd=tmp_path)

@@ -1,0 +1,29 @@
+# @package _global_
+# Learning fleets in the warehouse (docs/results.md#learning-fleets): the neighbour critic,
+# one actor network shared by all AGVs, the warehouse planner as the teacher, budgets that
+# fit a 2-core machine (warehouse_16 in under 30 minutes).
+#   agv-train +experiment=warehouse                                   # warehouse_8, seed 0
+#   agv-train -m +experiment=warehouse env=warehouse_8,warehouse_16 algo=maddpg_per,ddpg_per seed=1,2,3,4,5
+defaults:
+  - override /env: warehouse_8
+  - override /teacher: planner
+algo:
+  critic: neighbours
+  share_params: true
+train:
+  num_envs: 16
+  episodes: 320
+  batch_size: 256
+  update_every: 100
+eval:
+  interval: 0
+  episodes: 16
+  # 1000 AGV-episodes at 8 AGVs; agv-eval and benchmarks/warehouse_learning.py scale it to n
+  final_episodes: 125
+buffer:
+  capacity: 200000
+checkpoint:
+  interval: 0
+hydra:
+  sweep:
+    dir: multirun/warehouse/${now:%Y-%m-%d_%H-%M-%S}
