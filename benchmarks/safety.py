@@ -195,7 +195,7 @@ def plot(summary: dict[tuple, dict], path: Path) -> None:
     from matplotlib.ticker import NullFormatter
 
     fleets = sorted({key[0] for key in summary if not key[1].startswith("screen")})
-    fig, axes = plt.subplots(1, len(fleets), figsize=(6 * len(fleets), 5.5), squeeze=False)
+    fig, axes = plt.subplots(1, len(fleets), figsize=(6.5 * len(fleets), 6.5), squeeze=False)
     markers = {"learned": "o", "learned + shield": "s", "potential field": "^"}
     for ax, fleet in zip(axes[0], fleets, strict=True):
         drawn_controller = False
@@ -226,7 +226,7 @@ def plot(summary: dict[tuple, dict], path: Path) -> None:
         ax.set_xlabel("collisions per AGV-step (held out, log)")
         ax.set_ylabel("coverage (held out)")
         ax.set_title(f"{fleet} AGVs: mean and 95% interval over seeds")
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=1)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -21,6 +21,7 @@ from agv_torchrl.envs.floor import Floor
 from agv_torchrl.envs.info import INFO_KEYS, info_spec  # noqa: F401 (INFO_KEYS: re-exported)
 from agv_torchrl.envs.layout import Layout, load_layout
 from agv_torchrl.envs.rewards import RewardWeights, agv_reward
+from agv_torchrl.envs.routes import Routes
 from agv_torchrl.envs.scenario import sample_agents, sample_obstacles
 from agv_torchrl.envs.shield import safe_action_mask_of
 from agv_torchrl.envs.validation import (
@@ -168,6 +169,12 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             move at their velocity, other AGVs are taken where they are), read up
             to ``sensor_range``; ``<= 0`` means that row touches something within
             ``H`` steps. ``0`` (default): no reading. Discrete unicycle actions only.
+        path_hint: (layouts only) add the next waypoint of the AGV's shortest
+            route to its target to the observation (``observation_layout()["path"]``:
+            ego x, ego y, distance), the route the warehouse planner follows
+            (:class:`~agv_torchrl.envs.routes.Routes`: distance fields to every goal
+            slot on the inflated grid, right-hand lanes, the farthest of the next 8
+            cells in sight).
         terminate_on_completion: end the episode (``terminated``) once every AGV
             has reached its target; with ``False`` every episode lasts
             ``max_steps`` steps (parked AGVs wait), which keeps batched worlds in
@@ -245,6 +252,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         n_neighbours: int = 4,
         station_radius: float = 0.35,
         clearance_horizon: int = 0,
+        path_hint: bool = False,
         terminate_on_completion: bool = True,
         action_mask: bool = False,
         validate_actions: bool = True,
@@ -375,6 +383,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         self.sensor_range = float(sensor_range)
         self.n_neighbours = n_neighbours
         self.clearance_horizon = clearance_horizon
+        self.path_hint = bool(path_hint)
         self.floor = (
             None
             if floor_layout is None
@@ -388,6 +397,16 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             )
         )
         self.layout = floor_layout
+        if self.path_hint and self.floor is None:
+            raise ValueError(
+                "path_hint=True follows routes on a layout's grid: build the env with layout=... "
+                "(agv-train: env=warehouse_N), or path_hint=False"
+            )
+        self._routes = (
+            Routes(self.floor, inflation=2 * self.collision_distance, device=device)
+            if self.path_hint
+            else None
+        )
         if self.floor is not None:
             # drawn here so that a fleet the floor cannot hold fails now, naming it
             probe = torch.Generator(device=device).manual_seed(0)
@@ -500,6 +519,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 "obstacles": 3 * self.n_observed_obstacles,
                 "rays": self.n_rays,
                 "neighbours": NEIGHBOUR_FEATURES * self.n_neighbours,
+                **({"path": 3} if self.path_hint else {}),
                 "carrying" if self.tasks == "lifelong" else "parked": 1,
             }
         if self.clearance_horizon:
@@ -959,6 +979,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 )
             )
         parts.append(neighbours)
+        if self._routes is not None:  # the next waypoint of the route to the target
+            point = self._routes.waypoints(w.pos, self._routes.goal_of(w.target))
+            ahead = torch.view_as_complex((point - w.pos).contiguous()) * turn.squeeze(-1)
+            parts.append(torch.stack((ahead.real, ahead.imag, ahead.abs()), -1))
         return torch.cat(parts, -1), neighbour_index
 
     def _clearance(self, unit: torch.Tensor) -> torch.Tensor:

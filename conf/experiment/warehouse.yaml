@@ -1,12 +1,15 @@
 # @package _global_
 # Learning fleets in the warehouse (docs/results.md#learning-fleets): the neighbour critic,
-# one actor network shared by all AGVs, the warehouse planner as the teacher, budgets that
-# fit a 2-core machine (warehouse_16 in under 30 minutes).
+# one actor network shared by all AGVs, the next waypoint of the shortest route in the
+# observation, the warehouse planner as the teacher, budgets that fit a 2-core machine
+# (warehouse_16 in under 30 minutes).
 #   agv-train +experiment=warehouse                                   # warehouse_8, seed 0
 #   agv-train -m +experiment=warehouse env=warehouse_8,warehouse_16 algo=maddpg_per,ddpg_per seed=1,2,3,4,5
 defaults:
   - override /env: warehouse_8
   - override /teacher: planner
+env:
+  path_hint: true
 algo:
   critic: neighbours
   share_params: true

@@ -1,0 +1,187 @@
+"""Shortest routes to every goal slot of a warehouse floor, and the waypoints along them.
+
+:class:`Routes` is built once per layout: the occupancy grid is inflated (a
+cell is blocked when its centre is within ``inflation`` of a shelf or a wall),
+and a distance field is computed for every goal slot of the stations
+(:func:`~agv_torchrl.envs.grid.distance_fields`: 8-connected shortest paths,
+no corner cutting; a blocked cell costs a metre more than its best neighbour,
+so that the way down the field leads out of a shelf's margin). Traffic keeps
+right: a move on the left half of its corridor (the cell is nearer the
+obstacle to the left of the move than the one to its right) costs
+``1 + lane_penalty`` times its length, so that routes run in two lanes.
+
+:meth:`Routes.waypoints` follows the field from any points, batched. The
+warehouse planner (:class:`~agv_torchrl.baselines.PlannerPolicy`) tracks these
+waypoints; ``AGVEnv(path_hint=True)`` writes the next one into each AGV's
+observation, as learned path finders such as Follower give their policy the
+route a search planner would take.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from agv_torchrl.envs.floor import Floor
+from agv_torchrl.envs.grid import MOVES, distance_fields
+from agv_torchrl.envs.layout import rect_gap
+
+__all__ = ["Routes"]
+
+
+class Routes:
+    """Distance fields to a floor's goal slots on its inflated grid, and waypoints along them.
+
+    Args:
+        floor: the env's :class:`~agv_torchrl.envs.floor.Floor`.
+        cell_size: the occupancy grid's cell (m).
+        inflation: cells whose centre is this close to a shelf or wall are blocked.
+        lane_penalty: the extra cost of a move on the left half of a corridor.
+        horizon: how many cells along its route a waypoint may lie.
+        device: where the fields live (the grid is worked out on the host, once).
+
+    Examples:
+        >>> from agv_torchrl.envs import AGVEnv
+        >>> env = AGVEnv(num_envs=2, n_agents=4, n_obstacles=0, n_moving_obstacles=0,
+        ...              layout="warehouse_small", tasks="lifelong", seed=0)
+        >>> routes = Routes(env.floor, inflation=0.14)
+        >>> w = env._world
+        >>> routes.waypoints(w.pos, routes.goal_of(w.target)).shape
+        torch.Size([2, 4, 2])
+    """
+
+    def __init__(
+        self,
+        floor: Floor,
+        *,
+        cell_size: float = 0.1,
+        inflation: float,
+        lane_penalty: float = 3.0,
+        horizon: int = 8,
+        device: torch.device | str | None = None,
+    ) -> None:
+        for name, value in (("cell_size", cell_size), ("inflation", inflation)):
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name}={value!r}: expected a positive finite number")
+        if not (isinstance(horizon, int) and horizon >= 1):
+            raise ValueError(f"horizon={horizon!r}: expected an integer >= 1")
+        if not (lane_penalty >= 0 and math.isfinite(lane_penalty)):
+            raise ValueError(f"lane_penalty={lane_penalty!r}: expected a finite value >= 0")
+        dev = torch.device(device) if device is not None else floor.goal_slots.device
+        self.floor = floor
+        self.cell = float(cell_size)
+        self.horizon = horizon
+        layout = floor.layout
+        x0, _, _, y1 = layout.bounds
+        self.cols, self.rows = round(layout.width / cell_size), round(layout.height / cell_size)
+        host = torch.device("cpu")
+        xs = x0 + (torch.arange(self.cols, device=host) + 0.5) * cell_size
+        ys = y1 - (torch.arange(self.rows, device=host) + 0.5) * cell_size
+        centres = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), -1)  # [rows, cols, 2]
+        gap = floor.wall_gap(centres.to(dev)).cpu()
+        if len(layout.rectangles):
+            gap = torch.minimum(gap, rect_gap(centres, layout.rectangles).amin(-1))
+        blocked = gap <= inflation
+        goals = floor.goal_slots.cpu()
+        # each goal's cell: the free cell whose centre is nearest the goal
+        free_centres = centres[~blocked]  # [F, 2]
+        free_cells = (~blocked).nonzero()  # [F, 2] (row, col)
+        nearest = torch.cdist(goals, free_centres).argmin(-1)
+        cost = self._lane_costs(floor, centres.to(dev), lane_penalty).cpu() if lane_penalty else None
+        fields = distance_fields(blocked, free_cells[nearest].tolist(), cell_size, cost)
+        # a blocked cell costs its best neighbour plus a metre: from the blocked margin of
+        # a shelf, the way down the field leads out to the free cells first
+        for _ in range(8):
+            padded = torch.nn.functional.pad(fields, (1, 1, 1, 1), value=math.inf)
+            around = torch.stack(
+                [
+                    padded[:, 1 + dr : 1 + dr + self.rows, 1 + dc : 1 + dc + self.cols]
+                    for dr in (-1, 0, 1)
+                    for dc in (-1, 0, 1)
+                ]
+            ).amin(0)
+            fields = torch.where(blocked, torch.minimum(fields, around + 1.0), fields)
+        # cells still without a value: a cost above any path, so that bilinear values stay finite
+        worst = fields[torch.isfinite(fields)].max() + layout.width + layout.height
+        #: ``[G, rows, cols]`` route lengths (m) to each goal slot
+        self.fields = torch.where(torch.isfinite(fields), fields, worst).to(dev)
+        self.origin = torch.tensor([x0, y1], device=dev)
+        self.blocked = blocked.reshape(-1).to(dev)
+        self.goal_slots = floor.goal_slots.to(dev)
+        self.sight_clearance = 0.75 * inflation
+        steps = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)]  # staying put included
+        self._dr = torch.tensor([dr for dr, _ in steps], device=dev)
+        self._dc = torch.tensor([dc for _, dc in steps], device=dev)
+        self._sight = torch.tensor([0.25, 0.5, 0.75, 1.0], device=dev)
+
+    @staticmethod
+    def _lane_costs(floor: Floor, centres: torch.Tensor, penalty: float) -> torch.Tensor:
+        """``[8, rows, cols]`` move costs of right-hand traffic: ``1 + penalty`` on the left half.
+
+        A move out of a cell is on the left half of its corridor when the cell is
+        nearer the obstacle to the left of the move's direction than the one to
+        its right (clearances by the range sensor's rays, up to 2 m).
+        """
+        cost = []
+        for dr, dc in MOVES:
+            angle = math.atan2(-dr, dc)  # row -1 is up (+y)
+            sides = torch.tensor([angle + math.pi / 2, angle - math.pi / 2], device=centres.device)
+            left, right = floor.rays(
+                centres, sides.expand(*centres.shape[:-1], 2), max_range=2.0
+            ).unbind(-1)
+            cost.append(1.0 + penalty * (left < right - 0.02).float())
+        return torch.stack(cost)
+
+    def goal_of(self, target: torch.Tensor) -> torch.Tensor:
+        """``[...]`` the index of the goal slot nearest each target ``[..., 2]``."""
+        return torch.cdist(target, self.goal_slots).argmin(-1)
+
+    def waypoints(self, points: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``[..., 2]``: the farthest point within ``horizon`` cells along each route that is in sight.
+
+        The route is followed down the goal's distance field from the point's
+        cell, a neighbouring cell at a time (the one of the smallest distance:
+        steepest descent, which stays at the goal's cell; it enters no blocked
+        cell, and leads out of one it starts in). Of its next ``horizon``
+        cells, the farthest whose centre is in sight (the straight segment to
+        it keeps more than three quarters of the inflation from shelves and
+        walls, checked at four points) is the waypoint, the first one if none
+        is; the goal itself once its cell is in sight.
+        """
+        col = ((points[..., 0] - self.origin[0]) / self.cell).floor().long()
+        row = ((self.origin[1] - points[..., 1]) / self.cell).floor().long()
+        col = col.clamp(0, self.cols - 1)  # a point off the grid starts from the edge cell
+        row = row.clamp(0, self.rows - 1)
+        flat = self.fields.view(-1)
+        base = goal * (self.rows * self.cols)
+        target = self.goal_slots[goal]
+        path = []
+        for _ in range(self.horizon):
+            rr = (row.unsqueeze(-1) + self._dr).clamp(0, self.rows - 1)
+            cc = (col.unsqueeze(-1) + self._dc).clamp(0, self.cols - 1)
+            # steepest descent: the neighbour of the smallest distance (the cell itself at the goal)
+            # from a free cell only free cells; from a blocked one, the way out
+            cell = rr * self.cols + cc
+            into = self.blocked[cell] & ~self.blocked[row * self.cols + col].unsqueeze(-1)
+            value = flat[base.unsqueeze(-1) + cell].masked_fill(into, math.inf)
+            best = value.argmin(-1, keepdim=True)
+            row, col = rr.gather(-1, best).squeeze(-1), cc.gather(-1, best).squeeze(-1)
+            centre = torch.stack(
+                (
+                    self.origin[0] + (col.to(points.dtype) + 0.5) * self.cell,
+                    self.origin[1] - (row.to(points.dtype) + 0.5) * self.cell,
+                ),
+                -1,
+            )
+            at_goal = (flat[base + row * self.cols + col] <= 0).unsqueeze(-1)
+            path.append(torch.where(at_goal, target, centre))
+        path = torch.stack(path, -2)  # [..., H, 2]
+        along = self._sight.view(-1, *([1] * path.dim()))  # [S, 1, ..., 1]
+        samples = points.unsqueeze(-2) + along * (path - points.unsqueeze(-2))  # [S, ..., H, 2]
+        clear = self.floor.static_gap(samples) > self.sight_clearance  # [S, ..., H]
+        seen = clear.all(0)
+        # the farthest cell in sight, else the first
+        rank = torch.arange(1, self.horizon + 1, device=points.device) * seen
+        pick = rank.argmax(-1, keepdim=True)
+        return path.gather(-2, pick.unsqueeze(-1).expand(*pick.shape, 2)).squeeze(-2)

@@ -1,0 +1,78 @@
+"""Routes on a warehouse floor, and ``AGVEnv(path_hint=True)``: the next waypoint in the observation."""
+
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from agv_torchrl.envs import AGVEnv
+from agv_torchrl.envs.routes import Routes
+
+WAREHOUSE = dict(n_obstacles=0, n_moving_obstacles=0, tasks="lifelong")
+
+
+def warehouse(layout="warehouse_small", n_agents=8, num_envs=16, **kwargs):
+    return AGVEnv(num_envs=num_envs, n_agents=n_agents, seed=0, layout=layout, **WAREHOUSE, **kwargs)
+
+
+class TestRoutes:
+    @pytest.mark.parametrize("layout", ["warehouse_small", "warehouse_medium"])
+    def test_hopping_from_waypoint_to_waypoint_reaches_every_goal(self, layout):
+        env = warehouse(layout)
+        routes = Routes(env.floor, inflation=2 * env.collision_distance)
+        start = env._world.pos  # [B, n, 2] free start slots
+        goal = torch.randint(0, len(env.floor.goal_slots), start.shape[:-1])
+        point = start
+        for _ in range(200):
+            point = routes.waypoints(point, goal)
+        arrived = (point - env.floor.goal_slots[goal]).norm(dim=-1)
+        assert arrived.max() < 1e-5
+        # every waypoint lies clear of the shelves and walls
+        assert (env.floor.static_gap(routes.waypoints(start, goal)) > env.collision_distance).all()
+
+    def test_a_waypoint_is_never_farther_along_than_the_horizon(self):
+        env = warehouse()
+        routes = Routes(env.floor, inflation=0.14, horizon=3)
+        w = env._world
+        step = (routes.waypoints(w.pos, routes.goal_of(w.target)) - w.pos).norm(dim=-1)
+        # three cells of 0.1 m, diagonally at most, plus the start's offset in its cell
+        assert step.max() <= 3 * 0.1 * 2**0.5 + 0.1 * 2**0.5 / 2 + 1e-6
+
+    @pytest.mark.parametrize(
+        "kwargs, match",
+        [
+            (dict(inflation=0.0), "inflation=0.0"),
+            (dict(inflation=0.14, horizon=0), "horizon=0"),
+            (dict(inflation=0.14, lane_penalty=-1.0), "lane_penalty=-1.0"),
+        ],
+    )
+    def test_bad_arguments_are_refused(self, kwargs, match):
+        with pytest.raises(ValueError, match=match):
+            Routes(warehouse(num_envs=1).floor, **kwargs)
+
+
+class TestPathHint:
+    def test_the_hint_is_the_routes_waypoint_in_the_agvs_frame(self):
+        env = warehouse(path_hint=True, collision_response="stop")
+        check_env_specs(env)
+        td = env.rollout(3, break_when_any_done=False)
+        obs = td["next", "agents", "observation"][:, -1]
+        hint = obs[..., env.observation_layout()["path"]]
+        info = td["next", "agents", "info"][:, -1]
+        routes = Routes(env.floor, inflation=2 * env.collision_distance)
+        point = routes.waypoints(info["position"], routes.goal_of(info["target"]))
+        offset = point - info["position"]
+        heading = info["heading"]
+        ego_x = heading.cos() * offset[..., 0] + heading.sin() * offset[..., 1]
+        ego_y = -heading.sin() * offset[..., 0] + heading.cos() * offset[..., 1]
+        torch.testing.assert_close(hint[..., 0], ego_x, atol=1e-5, rtol=0)
+        torch.testing.assert_close(hint[..., 1], ego_y, atol=1e-5, rtol=0)
+        torch.testing.assert_close(hint[..., 2], offset.norm(dim=-1), atol=1e-5, rtol=0)
+
+    def test_the_observation_size_still_does_not_grow_with_the_fleet(self):
+        small = warehouse(n_agents=8, num_envs=1, path_hint=True)
+        large = warehouse("warehouse_xl", n_agents=64, num_envs=1, path_hint=True)
+        assert small.obs_dim == large.obs_dim == warehouse(num_envs=1).obs_dim + 3
+
+    def test_it_needs_a_layout(self):
+        with pytest.raises(ValueError, match="path_hint=True follows routes on a layout"):
+            AGVEnv(num_envs=1, path_hint=True)
