@@ -196,7 +196,7 @@ def plot(groups: dict, baselines: dict, path: Path) -> None:
             for key, _ in panels:
                 mean, half = mean_ci([r[key] for r in rows])
                 curves[(f"{label} ({policy})", key)].append((rows[0]["n_agents"], mean, half))
-    for (evaluated, policy), row in baselines.items():
+    for (_, policy), row in baselines.items():
         if row["preset"].removeprefix("warehouse_").isdigit():
             for key, _ in panels:
                 mean, half = mean_ci(row[key])
