@@ -38,6 +38,11 @@ def main(argv: list[str] | None = None) -> None:
         default=DEFAULT_SEED,
         help=f"seed of the bootstrap (default {DEFAULT_SEED})",
     )
+    parser.add_argument(
+        "--no-baselines",
+        action="store_true",
+        help="warehouse sweeps: leave out the planner and potential-field rows (no simulation)",
+    )
     args = parser.parse_args(argv)
     if args.bootstrap_reps < 1:
         parser.error(f"--bootstrap-reps {args.bootstrap_reps}: expected an integer >= 1")
@@ -50,6 +55,7 @@ def main(argv: list[str] | None = None) -> None:
             final_fraction=args.final_fraction,
             bootstrap_reps=args.bootstrap_reps,
             bootstrap_seed=args.bootstrap_seed,
+            baselines=not args.no_baselines,
         )
     except (FileNotFoundError, ValueError) as err:
         parser.exit(2, f"agv-report: error: {err}\n")

@@ -117,7 +117,9 @@ def evaluate(args: argparse.Namespace) -> None:
                 }
                 with open(args.results, "a") as f:
                     f.write(json.dumps(row) + "\n")
-                brief = {k: round(row[k], 4) for k in ("throughput", "collision_rate", "stall_rate")}
+                brief = {
+                    k: round(row[k], 4) for k in ("throughput", "collision_rate", "stall_rate")
+                }
                 print(f"{row['evaluated_on']} {name} seed {trained.seed}: {brief}", flush=True)
 
 

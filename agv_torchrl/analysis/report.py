@@ -414,12 +414,15 @@ def write_report(
     final_fraction: float = 0.2,
     bootstrap_reps: int = DEFAULT_REPS,
     bootstrap_seed: int = DEFAULT_SEED,
+    baselines: bool = True,
 ) -> Path:
     """Writes ``report.md``, ``table3.csv``, ``table4.csv`` and the figures; returns report.md.
 
     Also the rliable section (``bootstrap_reps`` resamples seeded by
-    ``bootstrap_seed``, see :func:`~agv_torchrl.analysis.rliable_stats.rliable_report`)
-    and ``marl_eval.json``.
+    ``bootstrap_seed``, see :func:`~agv_torchrl.analysis.rliable_stats.rliable_report`),
+    ``marl_eval.json``, and for runs trained on a warehouse layout the fleet
+    section (:mod:`~agv_torchrl.analysis.fleet`: ``fleet.csv``, ``fleet.png``;
+    ``baselines`` evaluates the planner and the potential field beside them).
 
     Examples:
         >>> import tempfile
@@ -490,6 +493,9 @@ def write_report(
             f"{_fmt(r['paper_coverage'], math.nan, 3)} | {_fmt(r['paper_collision_rate'], math.nan, 3)} |"
         )
     lines += rliable_report(usable, sweep, reps=bootstrap_reps, seed=bootstrap_seed)
+    from agv_torchrl.analysis.fleet import fleet_section  # it reads this module's Run
+
+    lines += fleet_section(usable, sweep, baselines=baselines)
     write_marl_eval(usable, sweep / "marl_eval.json")
     lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     broken = [r for r in runs if r.problems]

@@ -88,7 +88,9 @@ class Routes:
         free_centres = centres[~blocked]  # [F, 2]
         free_cells = (~blocked).nonzero()  # [F, 2] (row, col)
         nearest = torch.cdist(goals, free_centres).argmin(-1)
-        cost = self._lane_costs(floor, centres.to(dev), lane_penalty).cpu() if lane_penalty else None
+        cost = (
+            self._lane_costs(floor, centres.to(dev), lane_penalty).cpu() if lane_penalty else None
+        )
         fields = distance_fields(blocked, free_cells[nearest].tolist(), cell_size, cost)
         # a blocked cell costs its best neighbour plus a metre: from the blocked margin of
         # a shelf, the way down the field leads out to the free cells first

@@ -207,3 +207,47 @@ class TestBrokenRunFiles:
         text = write_report(copy, window=4).read_text()
         section = text.split("## Missing or incomplete runs")[1]
         assert "`ddpg/seed0`" in section and "eval.json cannot be read" in section
+
+
+class TestWarehouseFleets:
+    def test_the_fleet_section_sets_the_scripted_controllers_beside_the_learned(
+        self, tmp_path, tiny_config
+    ):
+        from omegaconf import OmegaConf
+
+        warehouse = dict(
+            n_agents=4, n_obstacles=0, n_moving_obstacles=0, layout="warehouse_small",
+            tasks="lifelong", max_steps=20,
+        )  # fmt: skip
+        for seed in (0, 1):
+            cfg = tiny_config(
+                env=warehouse, algo={"critic": "neighbours", "share_params": True},
+                eval={"final_episodes": 4},
+            )  # fmt: skip
+            cfg.seed = seed
+            run = tmp_path / "warehouse_8" / "maddpg_per" / f"seed={seed}"
+            (run / ".hydra").mkdir(parents=True)
+            OmegaConf.save(OmegaConf.structured(cfg), run / ".hydra" / "config.yaml")
+            Trainer(cfg, run).train()
+        text = write_report(tmp_path, window=4, band=0.1, final_fraction=0.3).read_text()
+        assert "## Warehouse fleets" in text
+        rows = list(csv.DictReader((tmp_path / "fleet.csv").open()))
+        assert [r["policy"] for r in rows] == [
+            "maddpg_per",
+            "planner (scripted)",
+            "potential field (scripted)",
+        ]
+        learned = [
+            json.loads(p.read_text())["throughput"] for p in tmp_path.rglob("seed=*/eval.json")
+        ]
+        assert float(rows[0]["throughput"]) == pytest.approx(sum(learned) / 2)
+        assert rows[0]["seeds"] == "2" and rows[1]["worlds"] == "4"
+        assert (tmp_path / "fleet.png").stat().st_size > 0
+        # without the scripted controllers: the learned rows only, nothing simulated
+        write_report(tmp_path, window=4, band=0.1, final_fraction=0.3, baselines=False)
+        rows = list(csv.DictReader((tmp_path / "fleet.csv").open()))
+        assert [r["policy"] for r in rows] == ["maddpg_per"]
+
+    def test_an_arena_sweep_has_no_fleet_section(self, sweep):
+        text = write_report(sweep, window=4, band=0.1, final_fraction=0.3).read_text()
+        assert "Warehouse fleets" not in text

@@ -11,7 +11,9 @@ WAREHOUSE = dict(n_obstacles=0, n_moving_obstacles=0, tasks="lifelong")
 
 
 def warehouse(layout="warehouse_small", n_agents=8, num_envs=16, **kwargs):
-    return AGVEnv(num_envs=num_envs, n_agents=n_agents, seed=0, layout=layout, **WAREHOUSE, **kwargs)
+    return AGVEnv(
+        num_envs=num_envs, n_agents=n_agents, seed=0, layout=layout, **WAREHOUSE, **kwargs
+    )
 
 
 class TestRoutes:
