@@ -4,13 +4,14 @@
     agv-train -m +experiment=warehouse env=warehouse_8,warehouse_16 seed=1,2,3,4,5
     # evaluate each run on its own preset, and on presets it never saw (layouts, fleet sizes)
     python benchmarks/warehouse_learning.py evaluate --label "maddpg_per + planner teacher" \\
-        --on warehouse_16 warehouse_map multirun/warehouse/<date>/warehouse_8/*/*/checkpoints/last.pt
+        multirun/warehouse/<date>/warehouse_8/*/*/checkpoints/last.pt --on warehouse_16 warehouse_map
     # the tables (mean over training seeds, 95% Student-t half-width) and the scaling figure
     python benchmarks/warehouse_learning.py report --figure docs/img/warehouse_learning.png
 
 ``evaluate`` rebuilds each checkpoint's policy on its own preset and on every
 ``--on`` preset (the run's rules of the world kept: collision response,
-proximity penalty, clearance reading); the actor is shared by all AGVs and its
+proximity penalty, and the observation: clearance reading, path hint, rays,
+neighbours); the actor is shared by all AGVs and its
 observation does not grow with the fleet, so the same parameters drive any
 layout and fleet size. Each preset runs ``ceil(--agv-episodes / n)`` held-out
 worlds (seed ``--seed``, disjoint from training seeds and from the periodic
@@ -55,8 +56,18 @@ METRICS = (
     "agv_collision_rate",
     "stall_rate",
 )
-#: the rules of the world a transferred policy keeps from its training run
-RULES = ("collision_response", "proximity_weight", "clearance_horizon", "pre_collision_radius")
+#: what a transferred policy keeps from its training run: the rules of the world and its
+#: observation (the other env keys, the layout and fleet among them, are the preset's)
+RULES = (
+    "collision_response",
+    "proximity_weight",
+    "pre_collision_radius",
+    "clearance_horizon",
+    "path_hint",
+    "n_rays",
+    "sensor_range",
+    "n_neighbours",
+)
 
 
 def policy_on(state: dict, preset: str | None):
@@ -78,7 +89,7 @@ def evaluate(args: argparse.Namespace) -> None:
         state = read_checkpoint(checkpoint)
         trained = config_of(state)
         own = trained.env.layout, trained.env.n_agents
-        for preset in [None, *args.on]:
+        for preset in ([] if args.transfer_only else [None]) + list(args.on):
             policy, cfg = policy_on(state, preset)
             n = cfg.env.n_agents
             worlds = math.ceil(args.agv_episodes / n)
@@ -232,7 +243,15 @@ def main() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     ev = sub.add_parser("evaluate")
     ev.add_argument("--label", required=True, help="the setup's name in the table")
-    ev.add_argument("--on", nargs="*", default=[], help="other env presets to evaluate on")
+    ev.add_argument(
+        "--on",
+        nargs="+",
+        default=[],
+        help="other env presets to evaluate on (after the checkpoints, or end the list with --)",
+    )
+    ev.add_argument(
+        "--transfer-only", action="store_true", help="only the --on presets, not the run's own"
+    )
     ev.add_argument("--agv-episodes", type=int, default=1000)
     ev.add_argument("--seed", type=int, default=2_000_003)
     ev.add_argument("--threads", type=int, default=1)
