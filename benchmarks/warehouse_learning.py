@@ -197,18 +197,20 @@ def plot(groups: dict, baselines: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.0))
     panels = (
         ("throughput", "tasks per AGV per 100 steps"),
         ("collision_rate", "collisions per AGV-step"),
         ("stall_rate", "share of AGV-steps stalled"),
     )
     curves = defaultdict(list)  # name -> [(n, mean, half)]
+    single = len({key[0] for key in groups}) == 1  # one setup: name the curves by policy
     for (label, trained, evaluated, policy), rows in groups.items():
         if trained == evaluated:  # each run on its own preset
+            name = policy if single else f"{label}: {policy}"
             for key, _ in panels:
                 mean, half = mean_ci([r[key] for r in rows])
-                curves[(f"{label} ({policy})", key)].append((rows[0]["n_agents"], mean, half))
+                curves[(name, key)].append((rows[0]["n_agents"], mean, half))
     for (_, policy), row in baselines.items():
         if row["preset"].removeprefix("warehouse_").isdigit():
             for key, _ in panels:
@@ -231,8 +233,9 @@ def plot(groups: dict, baselines: dict, path: Path) -> None:
         ax.set_xlabel("AGVs (env=warehouse_N)")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     print(f"figure: {path}")
