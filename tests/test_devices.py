@@ -77,6 +77,7 @@ class FactoriesWithoutDevice(TorchFunctionMode):
             "action_mask": True,
             "collision_response": "stop",
             "clearance_horizon": 4,
+            "path_hint": True,
         },
     ],
 )
