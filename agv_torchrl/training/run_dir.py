@@ -248,17 +248,26 @@ class RunDir:
             writer.writerow({k: row.get(k, "") for k in METRIC_COLUMNS})
 
     def truncate_metrics(self, *, after_episode: int) -> int:
-        """Drops the rows logged after ``after_episode`` (redone on resume); returns how many."""
+        """Drops the rows logged after ``after_episode`` (redone on resume); returns how many.
+
+        A file written by an older version, whose header lacks columns this one
+        logs (e.g. ``teacher_agreement``), is rewritten under today's header (its
+        rows kept, the new columns empty), so that the rows appended next line up.
+        """
         if not self.metrics.exists():
             return 0
         with self.metrics.open(newline="") as f:
-            rows = list(csv.DictReader(f))
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            header = tuple(reader.fieldnames or ())
         kept = [r for r in rows if int(float(r["episode"])) <= after_episode]
-        if len(kept) < len(rows):
+        older = header != METRIC_COLUMNS and set(header) <= set(METRIC_COLUMNS)
+        if len(kept) < len(rows) or older:
             log.info(
-                "metrics.csv: dropping %d rows after episode %d",
+                "metrics.csv: dropping %d rows after episode %d%s",
                 len(rows) - len(kept),
                 after_episode,
+                " (and writing today's header)" if older else "",
             )
             tmp = self.metrics.with_suffix(".csv.tmp")
             with tmp.open("w", newline="") as f:

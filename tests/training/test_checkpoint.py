@@ -116,6 +116,32 @@ class TestCheckpoint:
             episodes = [int(row["episode"]) for row in csv.DictReader(f)]
         assert episodes == sorted(set(episodes)) and episodes[-1] == 16
 
+    def test_resuming_a_run_logged_by_an_older_version_lines_its_columns_up(
+        self, tiny_config, tmp_path
+    ):
+        cfg = tiny_config(train={"episodes": 8})
+        Trainer(cfg, tmp_path).train()
+        with (tmp_path / "metrics.csv").open(newline="") as f:  # as a version before the teacher
+            old = [
+                {k: v for k, v in r.items() if k != "teacher_agreement"} for r in csv.DictReader(f)
+            ]
+        with (tmp_path / "metrics.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(
+                f, fieldnames=[c for c in METRIC_COLUMNS if c != "teacher_agreement"]
+            )
+            writer.writeheader()
+            writer.writerows(old)
+        cfg = tiny_config(train={"episodes": 16})
+        cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
+        Trainer(cfg, tmp_path).train()
+        with (tmp_path / "metrics.csv").open(newline="") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+        assert tuple(reader.fieldnames) == METRIC_COLUMNS
+        assert all(None not in r for r in rows)  # no row longer than the header
+        assert [int(r["episode"]) for r in rows] == [4, 8, 12, 16]
+        assert rows[0]["frames"] == old[0]["frames"]
+
     def test_missing_checkpoint_is_a_clear_error(self, tiny_config, tmp_path):
         cfg = tiny_config()
         cfg.resume = str(tmp_path / "nope.pt")
