@@ -55,18 +55,38 @@ def preset_env(name: str, *, num_envs: int, seed: int) -> AGVEnv:
     return make_env(cfg, num_envs=num_envs, seed=seed, terminate_on_completion=False)
 
 
+def timed_fleet_rollout(env: AGVEnv, policy, *, seed: int) -> tuple[dict, dict]:
+    """One ``max_steps`` episode per world from ``seed``: the fleet metrics and the row's stamp.
+
+    The stamp (seed, wall seconds, machine, date) is what every results line records.
+    """
+    env.set_seed(seed)
+    start = time.perf_counter()
+    with torch.no_grad():
+        rollout = env.rollout(env.max_steps, policy, break_when_any_done=False)
+    stamp = {
+        "seed": seed,
+        "seconds": round(time.perf_counter() - start, 1),
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    return fleet_metrics(rollout), stamp
+
+
+def append_jsonl(path: str | Path, row: dict) -> None:
+    """Appends ``row`` as one JSON line to ``path``."""
+    with open(path, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
 def evaluate(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     for name in args.presets:
         worlds = math.ceil(args.agv_episodes / compose_config([f"env={name}"]).env.n_agents)
         for label in args.policies:
             env = preset_env(name, num_envs=worlds, seed=args.seed)
-            policy = POLICIES[label](env)
-            start = time.perf_counter()
-            with torch.no_grad():
-                rollout = env.rollout(env.max_steps, policy, break_when_any_done=False)
-            seconds = time.perf_counter() - start
-            metrics = fleet_metrics(rollout)
+            metrics, stamp = timed_fleet_rollout(env, POLICIES[label](env), seed=args.seed)
+            seconds = stamp["seconds"]
             row = {
                 "preset": name,
                 "policy": label,
@@ -74,14 +94,10 @@ def evaluate(args: argparse.Namespace) -> None:
                 "layout": env.layout.name,
                 "max_steps": env.max_steps,
                 "worlds": worlds,
-                "seed": args.seed,
-                "seconds": round(seconds, 1),
-                "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-                "date": time.strftime("%Y-%m-%d"),
+                **stamp,
                 **{key: metrics[key].tolist() for key in METRICS},
             }
-            with open(args.results, "a") as f:
-                f.write(json.dumps(row) + "\n")
+            append_jsonl(args.results, row)
             summary = {key: round(mean_ci(row[key])[0], 4) for key in METRICS}
             print(f"{name} {label} ({worlds} worlds, {seconds:.0f} s): {summary}", flush=True)
 

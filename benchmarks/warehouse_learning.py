@@ -29,9 +29,7 @@ import argparse
 import dataclasses
 import json
 import math
-import platform
 import sys
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -39,12 +37,12 @@ import torch
 
 from agv_torchrl.analysis.report import mean_ci
 from agv_torchrl.config import compose_config
-from agv_torchrl.envs.metrics import fleet_metrics
 from agv_torchrl.training.builders import make_env, make_learner
 from agv_torchrl.training.checkpoint import DeterministicPolicy, config_of, read_checkpoint
 
 sys.path.insert(0, str(Path(__file__).parent))
 from safety import Shielded  # noqa: E402 (the benchmarks' shared wrapper)
+from warehouse_baselines import append_jsonl, timed_fleet_rollout  # noqa: E402
 
 RESULTS = Path(__file__).with_name("warehouse_learning_results.jsonl")
 BASELINES = Path(__file__).with_name("warehouse_results.jsonl")
@@ -102,12 +100,7 @@ def evaluate(args: argparse.Namespace) -> None:
                 action_mask=True,
             )
             for name, run in (("learned", policy), ("learned + shield", Shielded(policy))):
-                env.set_seed(args.seed)
-                start = time.perf_counter()
-                with torch.no_grad():
-                    rollout = env.rollout(env.max_steps, run, break_when_any_done=False)
-                seconds = time.perf_counter() - start
-                metrics = fleet_metrics(rollout)
+                metrics, stamp = timed_fleet_rollout(env, run, seed=args.seed)
                 row = {
                     "label": args.label,
                     "policy": name,
@@ -120,14 +113,10 @@ def evaluate(args: argparse.Namespace) -> None:
                     "transfer": preset is not None,
                     "checkpoint": str(checkpoint),
                     "worlds": worlds,
-                    "seed": args.seed,
-                    "seconds": round(seconds, 1),
-                    "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
-                    "date": time.strftime("%Y-%m-%d"),
+                    **stamp,
                     **{key: float(metrics[key].mean()) for key in METRICS},
                 }
-                with open(args.results, "a") as f:
-                    f.write(json.dumps(row) + "\n")
+                append_jsonl(args.results, row)
                 brief = {
                     k: round(row[k], 4) for k in ("throughput", "collision_rate", "stall_rate")
                 }
