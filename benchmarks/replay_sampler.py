@@ -48,7 +48,7 @@ from agv_torchrl.data.rank import HAVE_NUMBA
 logger = logging.getLogger("benchmarks.replay_sampler")
 
 MACHINE = "2-core x86_64, torch 2.14.1, 1 thread"
-DATE = "2026-12-14"
+DATE = "2026-12-17"
 RESULTS = Path(__file__).with_name("RESULTS_replay.md")
 
 
@@ -115,6 +115,10 @@ class _SamplerBench:
         self.sampler.mark_update(index, storage=self.storage)
         self.sampler.extend(index)
 
+    def cycle(self) -> None:
+        self.sample_update()
+        self.extend()
+
 
 class _BufferBench:
     """The same operations through a TensorDictReplayBuffer."""
@@ -145,6 +149,10 @@ class _BufferBench:
     def extend(self) -> None:
         self.rb.extend(self.chunk.clone())
 
+    def cycle(self) -> None:
+        self.sample_update()
+        self.extend()
+
 
 def _measure(benches: list, op: str, rounds: int, per_round: int, warmup: int) -> dict[str, list]:
     times: dict[str, list] = {b.name: [] for b in benches}
@@ -169,6 +177,32 @@ def _rows(times: dict[str, list], ref: str) -> list[tuple[str, float, float, flo
         med, mean = statistics.median(ts), statistics.fmean(ts)
         rows.append((name, med * 1e3, mean * 1e3, med / ref_med, mean / ref_mean))
     return rows
+
+
+#: per operation: the bar's text, whether it is judged on the median (else the mean), the bound
+BARS = {
+    "sample_update": (
+        "median sample + update at most 1.5x TorchRL's `PrioritizedSampler`, ranks exact",
+        True,
+        1.5,
+    ),
+    "cycle": (
+        "the whole cycle at most TorchRL's `PrioritizedSampler` cost, on the mean, i.e. "
+        "the total time, folds included",
+        False,
+        1.0,
+    ),
+}
+
+
+def _verdict(op: str, name: str, med: float, mean: float, rmed: float, rmean: float) -> str:
+    text, on_median, bound = BARS[op]
+    judged, other = (rmed, rmean) if on_median else (rmean, rmed)
+    verdict = "met" if judged <= bound else "missed"
+    return (
+        f"Bar ({text}): **{verdict}** here by {name}, at {judged:.2f}x "
+        f"({other:.2f}x on the {'mean' if on_median else 'median'})."
+    )
 
 
 def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> str:
@@ -203,6 +237,7 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
             "Sampler level",
             "`sampler.sample(storage, 1024)` + `sampler.update_priority(index, priority)`",
             "`sampler.mark_update(index)` + `sampler.extend(index)` (what a buffer calls)",
+            "the whole cycle: sample + update + mark_update + extend",
             lambda: [
                 _SamplerBench(n, f(), storage, capacity, batch, seed) for n, f in factories.items()
             ],
@@ -211,13 +246,18 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
             "Through `TensorDictReplayBuffer`",
             "`rb.sample()` + `rb.update_tensordict_priority(td)`",
             "`rb.extend(td)` (1024 entries of 4 floats)",
+            "the whole cycle: `rb.sample()` + `rb.update_tensordict_priority(td)` + `rb.extend(td)`",
             lambda: [_BufferBench(n, f(), capacity, batch, seed) for n, f in factories.items()],
         ),
     )
     load_before = os.getloadavg()[0]
-    for title, sample_desc, extend_desc, make in levels:
+    for title, sample_desc, extend_desc, cycle_desc, make in levels:
         benches = make()
-        for op, desc in (("sample_update", sample_desc), ("extend", extend_desc)):
+        for op, desc in (
+            ("sample_update", sample_desc),
+            ("extend", extend_desc),
+            ("cycle", cycle_desc),
+        ):
             logger.info("measuring %s / %s", title, op)
             times = _measure(benches, op, rounds, per_round, warmup=max(5, per_round // 5))
             lines += [
@@ -230,28 +270,24 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
             for name, med, mean, rmed, rmean in rows:
                 lines.append(f"| {name} | {med:.3f} | {mean:.3f} | {rmed:.2f} | {rmean:.2f} |")
             lines.append("")
-            if op == "sample_update":
-                name, _, _, rmed, rmean = rows[0]
-                verdict = "met" if rmed <= 1.5 else "missed"
-                lines += [
-                    f"Bar (median sample + update at most 1.5x TorchRL's `PrioritizedSampler`, "
-                    f"ranks exact): **{verdict}** here by {name}, at {rmed:.2f}x "
-                    f"(median; {rmean:.2f}x on the mean).",
-                    "",
-                ]
+            if op in BARS:
+                lines += [_verdict(op, *rows[0]), ""]
         del benches
     lines += [
         "Notes: the rank sampler's ranks are exact at every sample with either backend "
         "(the tests compare its structure with a from-scratch sort after every update, "
-        "and the two backends with each other). The numba backend compiles its hot loops "
-        "(the rank lookups, the fenced search of the 1024 new keys in the sorted array of "
-        "1e6, the stale/recent merges and the O(N) fold) and leaves numpy the rank "
-        "draws (vectorised transcendentals), the sorts and the torch RNG calls; the numpy "
-        "backend is the reference implementation. The fold, every ~16 updates (1-3 ms, "
-        "slower when other jobs compete for memory bandwidth), is most of the gap between "
-        "the mean and the median. `extend` pays a search per overwritten slot for its old "
-        "position (not known from a previous sample) and one for its new one, where the "
-        "sum tree writes one leaf path.",
+        "and the two backends with each other). The numba backend compiles its hot loops: "
+        "the rank draws and their weights (one pass: the inverse CDF, the mixture, the "
+        "importance weights), the checks and keys of an update (one pass), the rank "
+        "lookups, the fenced search of the 1024 new keys in the sorted array of 1e6, the "
+        "stale/recent merges and the O(N) fold; numpy keeps the sorts and torch the RNG "
+        "calls. The numpy backend is the reference implementation. The fold, every ~8 "
+        "cycles (1-3 ms, slower when other jobs compete for memory bandwidth), is most of "
+        "the gap between the mean and the median. `extend` pays a search per overwritten "
+        "slot for its old position (not known from a previous sample) and one for its new "
+        "one, where the sum tree writes one leaf path; most of what is left is random "
+        "accesses to the per-slot table and the sorted array (8 MB each) and the O(N) fold, "
+        "both bound by memory rather than by instructions.",
         "",
     ]
     lines.append(

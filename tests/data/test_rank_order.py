@@ -85,6 +85,48 @@ class TestRankOrder:
         probe = np.sort(np.random.default_rng(6).integers(0, 2**62, 300))
         np.testing.assert_array_equal(pair[1].search(probe), pair[0].search(probe))
 
+    @NEEDS_NUMBA
+    def test_prepare_is_the_checks_and_keys_of_in_one_pass(self):
+        # valid updates: the reference's slots and keys, the current entries sorted;
+        # a faulty one (which the sampler's checks then name): None; no state changes
+        order = NumbaRankOrder(50, 10)
+        random_updates(order, np.random.default_rng(9), 6)
+        filled = int(np.flatnonzero(order.slot != -1).max()) + 1
+        rng = np.random.default_rng(10)
+        for _ in range(20):
+            idx = rng.integers(-1, 50, int(rng.integers(1, 40)))
+            value = rng.integers(0, 4, len(idx)) * 0.5
+            before = order.slot.copy()
+            got = order.prepare(idx, value, 1e-8, -1)
+            assert np.array_equal(order.slot, before)
+            keep = idx >= 0
+            if not keep.any():
+                assert len(got[0]) == 0
+                continue
+            slots, new_keys, vmax, finite = order.keys_of(idx[keep], value[keep], 1e-8)
+            np.testing.assert_array_equal(got[0], slots)
+            np.testing.assert_array_equal(got[1], new_keys)
+            np.testing.assert_array_equal(got[2], np.sort(order.slot[slots]))
+            assert (got[3], got[4]) == (vmax, finite)
+        good = np.array([0, 3]), np.array([0.5, 1.0])
+        assert order.prepare(*good, 1e-8, filled) is not None
+        faults = [
+            (np.array([0, -2]), good[1], -1),  # below -1
+            (np.array([0, 50]), good[1], -1),  # past the capacity
+            (np.array([0, 3]), np.array([0.5, np.nan]), -1),
+            (np.array([0, 3]), np.array([0.5, -1.0]), -1),
+            (np.array([0, 3]), np.array([np.inf, 1.0]), -1),
+        ]
+        for idx, value, fill in faults:
+            assert order.prepare(idx, value, 1e-8, fill) is None, (idx, value, fill)
+        # a storage of 10 entries: slot 20 holds none (without a storage, it may get one)
+        partial = NumbaRankOrder(50, 10)
+        first = np.arange(10)
+        partial.set_keys(first, keys.pack(np.full(10, 0.5, np.float32), first))
+        assert partial.prepare(np.array([0, 9]), good[1], 1e-8, 10) is not None
+        assert partial.prepare(np.array([0, 20]), good[1], 1e-8, 10) is None
+        assert partial.prepare(np.array([0, 20]), good[1], 1e-8, -1) is not None
+
     @pytest.mark.parametrize("cls", ORDERS)
     def test_fold_and_pickle_keep_the_order(self, cls):
         order = cls(300, 10**6)  # no automatic fold

@@ -22,12 +22,14 @@ from torchrl.data.replay_buffers.scheduler import LinearScheduler
 
 from agv_torchrl.data import RankPrioritizedSampler, rank
 from agv_torchrl.data.rank import HAVE_NUMBA
+from agv_torchrl.data.rank._numba import NumbaRankLaw
 from agv_torchrl.data.rank.law import _RankLaw
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "replay.md"
 
 NEEDS_NUMBA = pytest.mark.skipif(not HAVE_NUMBA, reason="numba is not installed")
 BACKENDS = ["numpy", pytest.param("numba", marks=NEEDS_NUMBA)]
+LAWS = [_RankLaw, pytest.param(NumbaRankLaw, marks=NEEDS_NUMBA)]
 
 
 def expected_probabilities(priority: np.ndarray, alpha: float, offset: float) -> np.ndarray:
@@ -78,19 +80,37 @@ class TestRankLaw:
         np.testing.assert_allclose(law.cdf(k), direct[k - 1], rtol=1e-12)
         assert law.cdf(np.array([0]))[0] == 0.0
 
+    @pytest.mark.parametrize("cls", LAWS)
     @pytest.mark.parametrize("alpha", [0.0, 0.6, 1.0, 1.7])
     @pytest.mark.parametrize("n", [7, 65_536, 150_000])
-    def test_draw_is_the_exact_inverse_cdf(self, alpha, n):
-        law = _RankLaw(alpha, 150_000)
+    def test_draw_is_the_exact_inverse_cdf(self, cls, alpha, n):
+        law = cls(alpha, 150_000)
         v = np.random.default_rng(0).random(4000)
         v[:3] = [0.0, 0.5, 1 - 1e-16]
         v.sort()
-        k = law.draw(v, n)
+        # the rank component alone (offset 0): the draws through the batch path
+        k, _ = law.sample_batch(np.ones_like(v), v, n, 0.0, 0.0)
         t = v * law.total(n)
         assert k.min() >= 1 and k.max() <= n
         assert (law.cdf(k) >= t).all()
         # C(k-1) < t, except for t = 0 exactly, which belongs to rank 1
         assert ((law.cdf(k - 1) < t) | ((k == 1) & (t == 0))).all()
+
+    @NEEDS_NUMBA
+    @pytest.mark.parametrize("alpha", [0.0, 0.6, 1.0, 1.7])
+    @pytest.mark.parametrize("n", [7, 65_536, 1_000_000])
+    @pytest.mark.parametrize("offset,beta", [(0.442, 0.4), (0.0, 0.0), (1.0, 1.0), (0.3, 0.5)])
+    def test_numba_law_is_the_twin_of_the_numpy_law(self, alpha, n, offset, beta):
+        # the compiled batch gives the very same ranks and weights
+        reference, compiled = _RankLaw(alpha, 1_000_000), NumbaRankLaw(alpha, 1_000_000)
+        rng = np.random.default_rng(n)
+        for _ in range(3):
+            u, v = rng.random(2048), rng.random(2048)
+            ranks, weights = compiled.sample_batch(u, v, n, offset, beta)
+            expect_ranks, expect_weights = reference.sample_batch(u, v, n, offset, beta)
+            np.testing.assert_array_equal(ranks, expect_ranks)
+            np.testing.assert_array_equal(weights, expect_weights)
+            assert weights.dtype == np.float32 and (np.diff(ranks) >= 0).all()
 
 
 class TestRankPrioritizedSampler:
@@ -630,11 +650,13 @@ class TestRankPrioritizedSampler:
         sampler = make_sampler(5)
         sampler.update_priority(torch.arange(5), torch.rand(5))
         before = sampler.probabilities()
+        default = sampler.default_priority
         with pytest.raises(ValueError, match="overflow float32"):
             sampler.update_priority(
                 torch.tensor([1, 2]), torch.tensor([1.0, 3.5e38], dtype=torch.float64)
             )
         torch.testing.assert_close(sampler.probabilities(), before)
+        assert sampler.default_priority == default  # not raised to the refused value
 
     def test_bad_index_and_shapes(self):
         sampler = RankPrioritizedSampler(5)

@@ -10,9 +10,12 @@ if it fails to import) this module still imports, :data:`HAVE_NUMBA` is
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from agv_torchrl.data.rank.keys import FENCE, POS, SLOT_BITS, SLOT_MASK, TOP
+from agv_torchrl.data.rank.law import _RankLaw
 from agv_torchrl.data.rank.order import RankOrder
 
 try:
@@ -20,7 +23,7 @@ try:
 except Exception:  # ImportError, or a numba built for another numpy
     _numba = None
 
-__all__ = ["HAVE_NUMBA", "NumbaRankOrder"]
+__all__ = ["HAVE_NUMBA", "NumbaRankLaw", "NumbaRankOrder"]
 
 #: Whether numba imports (the compiled backend is available).
 HAVE_NUMBA = _numba is not None
@@ -268,6 +271,17 @@ if _numba is not None:
         return new_stale, out_recent, out_above, added
 
     @_njit
+    def _nb_pack(stored, slots):  # pragma: no cover - compiled
+        """:func:`~agv_torchrl.data.rank.keys.pack` of float32 ``stored``; and whether all are finite."""
+        bits = stored.view(np.int32)
+        keys = np.empty(len(stored), np.int64)
+        finite = True
+        for i in range(len(stored)):
+            finite &= np.isfinite(stored[i])
+            keys[i] = ((_NB_TOP - np.int64(bits[i])) << SLOT_BITS) | slots[i]
+        return keys, finite
+
+    @_njit
     def _nb_keys(comp, value, eps):  # pragma: no cover - compiled
         """The update's unique slots and their keys, from ``comp = sort(index * n + position)``.
 
@@ -289,13 +303,52 @@ if _numba is not None:
             slots[u] = slot
             stored[u] = np.float32(v + eps) + np.float32(0.0)  # -0.0 becomes +0.0
             u += 1
-        bits = stored.view(np.int32)
-        keys = np.empty(u, np.int64)
-        finite = True
-        for i in range(u):
-            finite &= np.isfinite(stored[i])
-            keys[i] = ((_NB_TOP - np.int64(bits[i])) << SLOT_BITS) | slots[i]
+        keys, finite = _nb_pack(stored[:u], slots[:u])
         return slots[:u], keys, vmax, finite
+
+    @_njit
+    def _nb_prepare(comp, value, eps, slot, filled):  # pragma: no cover - compiled
+        """Checks an update and builds its keys in one pass, without touching any state.
+
+        ``comp = sort(index * n + position)`` over the update's ``n`` raw
+        indices (-1: no write). Returns ``ok`` (every index in range and, with
+        ``filled >= 0``, holding an entry of a storage of ``filled``; every
+        value finite and non-negative), the unique slots (sorted; the last
+        value of a slot wins), their keys, their current ``slot`` entries, the
+        largest kept value and whether every ``value + eps`` fits in float32.
+        """
+        n, cap = len(comp), len(slot)
+        slots = np.empty(n, np.int64)
+        stored = np.empty(n, np.float32)
+        vmax = -np.inf
+        ok = True
+        u = 0
+        for i in range(n):
+            s = comp[i] // n
+            if s == -1:
+                continue
+            v = value[comp[i] - s * n]
+            if s < -1 or s >= cap or not (0.0 <= v < np.inf):
+                ok = False
+            if i + 1 < n and comp[i + 1] // n == s:
+                continue
+            vmax = max(vmax, v)
+            slots[u] = s
+            stored[u] = np.float32(v + eps) + np.float32(0.0)  # -0.0 becomes +0.0
+            u += 1
+        if not ok:
+            return ok, slots[:0], slots[:0], slots[:0], vmax, True
+        # the gathers from the large per-slot table in a loop of their own (their
+        # cache misses overlap)
+        cur = np.empty(u, np.int64)
+        for i in range(u):
+            cur[i] = slot[slots[i]]
+        if filled >= 0:
+            for i in range(u):
+                if cur[i] == -1 and slots[i] >= filled:
+                    ok = False
+        keys, finite = _nb_pack(stored[:u], slots[:u])
+        return ok, slots[:u], keys, cur, vmax, finite
 
     @_njit
     def _nb_fold(sorted_, stale, recent, above, out, slot):  # pragma: no cover - compiled
@@ -336,6 +389,93 @@ if _numba is not None:
                 o += 1
         return fence
 
+    @_njit
+    def _nb_cdf(k, table, k0, const, alpha, b):  # pragma: no cover - compiled
+        """``_RankLaw.cdf`` of one rank ``k >= 0``, the same operations in the same order."""
+        if k <= k0:
+            return table[k - 1] if k > 0 else 0.0
+        x = np.float64(k)
+        f = x**-alpha
+        prim = math.log(x) if b == 0.0 else math.expm1(b * math.log(x)) / b
+        return const + (
+            prim
+            + 0.5 * f
+            - alpha * f / (12.0 * x)
+            + alpha * (alpha + 1) * (alpha + 2) * f / (720.0 * math.pow(x, 3.0))
+        )
+
+    @_njit
+    def _nb_draw(t, table, k0, const, alpha, n, ranks):  # pragma: no cover - compiled
+        """``_RankLaw.draw`` for sorted targets ``t = v * C(n)``: ranks with ``C(k-1) < t <= C(k)``.
+
+        Within the table, each target gallops on from the previous answer;
+        beyond it, the Euler-Maclaurin inverse gives a guess that is checked
+        (and moved by one rank when rounding put it off) against ``C``.
+        """
+        b = 1.0 - alpha
+        top = min(n, k0)
+        j = 0
+        for i in range(len(t)):
+            x = t[i]
+            if n <= k0 or x <= table[k0 - 1]:
+                j = _nb_gallop(table, j, top, x)
+                ranks[i] = j + 1
+                continue
+            # the inverse of the primitive at t - C's constant (its exp(y) at alpha = 1)
+            y = x - const
+            inner = y if b == 0.0 else math.log1p(max(b * y, -1.0 + 1e-16)) / b
+            guess = math.exp(inner)
+            k = np.int64(math.ceil(guess - 0.5))
+            k = min(max(k, k0 + 1), n)
+            while k < n and _nb_cdf(k, table, k0, const, alpha, b) < x:
+                k += 1
+            while k > k0 + 1 and _nb_cdf(k - 1, table, k0, const, alpha, b) >= x:
+                k -= 1
+            ranks[i] = k
+
+    @_njit
+    def _nb_mixture(u, v, table, k0, const, total, alpha, n, offset, beta):  # pragma: no cover
+        """``_RankLaw.mixture_ranks`` and ``weights`` in one pass: sorted ranks, their weights.
+
+        ``v`` is sorted; draw ``i`` is uniform when ``u[i] < offset``. Both
+        components come out sorted and are merged.
+        """
+        m = len(v)
+        n_uniform = 0
+        for i in range(m):
+            if u[i] < offset:
+                n_uniform += 1
+        flat = np.empty(n_uniform, np.int64)
+        t = np.empty(m - n_uniform, np.float64)
+        a, c = 0, 0
+        for i in range(m):
+            if u[i] < offset:
+                flat[a] = min(np.int64(v[i] * n) + 1, n)
+                a += 1
+            else:
+                t[c] = v[i] * total
+                c += 1
+        drawn = np.empty(len(t), np.int64)
+        _nb_draw(t, table, k0, const, alpha, n, drawn)
+        ranks = np.empty(m, np.int64)
+        a, c = 0, 0
+        for i in range(m):
+            if c >= len(drawn) or (a < n_uniform and flat[a] <= drawn[c]):
+                ranks[i] = flat[a]
+                a += 1
+            else:
+                ranks[i] = drawn[c]
+                c += 1
+        weights = np.empty(m, np.float32)
+        if beta == 0:
+            weights[:] = 1.0
+            return ranks, weights
+        pmin = (1.0 - offset) * np.float64(n) ** -alpha / total + offset / n
+        for i in range(m):
+            prob = (1.0 - offset) * np.float64(ranks[i]) ** -alpha / total + offset / n
+            weights[i] = (prob / pmin) ** -beta
+        return ranks, weights
+
 
 class NumbaRankOrder(RankOrder):
     """The numba-compiled twin of :class:`~agv_torchrl.data.rank.order.NumpyRankOrder`.
@@ -359,15 +499,31 @@ class NumbaRankOrder(RankOrder):
         _nb_search(self.sorted, self.fence_array(), keys, out)
         return out.astype(POS)
 
-    def _move(self, idx: np.ndarray, keys: np.ndarray) -> None:
+    def prepare(
+        self, idx: np.ndarray, value: np.ndarray, eps: float, filled: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool] | None:
+        n = idx.shape[0]
+        # out of range (or too many to pack as index * n + position): the checks name it
+        if n >= 2**31 or idx.min() < -1 or idx.max() >= len(self.slot):
+            return None
+        # numpy's (vectorised) sorts beat numba's quicksort on these small arrays
+        comp = idx * n + np.arange(n, dtype=np.int64)
+        comp.sort()
+        ok, slots, keys, cur, vmax, finite = _nb_prepare(
+            comp, np.ascontiguousarray(value, dtype=np.float64), eps, self.slot, filled
+        )
+        if not ok:
+            return None
+        return slots, keys, np.sort(cur), vmax, finite
+
+    def _move(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None = None) -> None:
         idx = np.ascontiguousarray(idx, dtype=np.int64)
         keys = np.ascontiguousarray(keys, dtype=np.int64)
-        # numpy's (vectorised) sorts beat numba's quicksort on these small arrays
         self.stale, self.recent, self.above, added = _nb_update(
             self.slot,
             idx,
             keys,
-            np.sort(self.slot[idx]),
+            np.sort(self.slot[idx]) if cur is None else cur,
             np.sort(keys),
             self.sorted,
             self.fence_array(),
@@ -390,3 +546,27 @@ class NumbaRankOrder(RankOrder):
         from_sorted = np.empty(len(ranks), dtype=bool)
         _nb_locate(ranks, self.recent, self.above, self.stale, self.sorted, keys, pos, from_sorted)
         return keys, pos, from_sorted
+
+
+class NumbaRankLaw(_RankLaw):
+    """:class:`~agv_torchrl.data.rank.law._RankLaw` whose batch of draws is one compiled pass.
+
+    Same formulas, evaluated in the same order, as the numpy law's
+    :meth:`~agv_torchrl.data.rank.law._RankLaw.sample_batch`.
+    """
+
+    def sample_batch(
+        self, u: np.ndarray, v: np.ndarray, n: int, offset: float, beta: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        return _nb_mixture(
+            np.ascontiguousarray(u),
+            np.sort(v),
+            self.table,
+            self.k0,
+            self.const,
+            self.total(n),
+            self.alpha,
+            n,
+            float(offset),
+            float(beta),
+        )

@@ -12,6 +12,14 @@ from torchrl.data.replay_buffers.storages import Storage
 
 def flat_index(index: Any, storage: Storage | None) -> np.ndarray:
     """``index`` as a flat int64 numpy array of slots (-1: no write), see ``update_priority``."""
+    if (
+        type(index) is torch.Tensor
+        and index.dtype == torch.int64
+        and index.ndim == 1
+        and index.device.type == "cpu"
+        and not index.requires_grad
+    ):
+        return index.numpy()  # what buffers and samplers pass: no conversion
     if isinstance(index, tuple):
         index = torch.stack([torch.as_tensor(i) for i in index], -1)
     if isinstance(index, np.ndarray):
@@ -42,6 +50,10 @@ def priority_values(
     priority: Any, n: int, reduce: Callable[[torch.Tensor], torch.Tensor]
 ) -> np.ndarray:
     """``priority`` as ``n`` float64 values: a number is repeated, ``[n, ...]`` is reduced."""
+    if type(priority) is float:
+        # the writer's default priority; as torch.as_tensor would read it (float32)
+        with np.errstate(over="ignore"):  # beyond float32: inf, refused by the checks
+            return np.full(n, np.float32(priority), dtype=np.float64)
     # numbers and arrays become host tensors (the values go to numpy); tensors stay put
     p = priority if isinstance(priority, torch.Tensor) else torch.as_tensor(priority, device="cpu")
     p = p.detach()

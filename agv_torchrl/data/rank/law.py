@@ -143,3 +143,10 @@ class _RankLaw:
             flat = np.minimum((v[uniform] * n).astype(np.int64) + 1, n)
             k = np.sort(np.concatenate((flat, k)), kind="stable")
         return k
+
+    def sample_batch(
+        self, u: np.ndarray, v: np.ndarray, n: int, offset: float, beta: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Sorted ranks of ``len(u)`` mixture draws (:meth:`mixture_ranks`) and their :meth:`weights`."""
+        ranks = self.mixture_ranks(u, v, n, offset)
+        return ranks, self.weights(ranks, n, offset, beta)

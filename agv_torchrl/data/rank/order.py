@@ -111,9 +111,27 @@ class RankOrder(ABC):
             self.fence = self.sorted[FENCE - 1 :: FENCE].copy()
         return self.fence
 
-    def set_keys(self, idx: np.ndarray, keys: np.ndarray) -> None:
-        """Moves the (unique, sorted) slots ``idx`` to their new ``keys``; folds when due."""
-        self._move(idx, keys)
+    def prepare(
+        self, idx: np.ndarray, value: np.ndarray, eps: float, filled: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool] | None:
+        """The checks and :meth:`keys_of` of an update in one pass, if the implementation has one.
+
+        ``idx`` holds the raw int64 indices (-1: no write), ``value`` their
+        priorities; with ``filled >= 0`` every index must hold an entry of a
+        storage of ``filled``. Returns ``None`` when the implementation has no
+        such pass or the update is not valid (the caller's checks then name the
+        fault), else the unique slots, their keys, their current ``slot``
+        entries sorted (for :meth:`set_keys`), the largest value and whether
+        every ``value + eps`` fits in float32. Changes no state.
+        """
+        return None
+
+    def set_keys(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None = None) -> None:
+        """Moves the (unique, sorted) slots ``idx`` to their new ``keys``; folds when due.
+
+        ``cur``, when given, is ``np.sort(slot[idx])`` (from :meth:`prepare`).
+        """
+        self._move(idx, keys, cur)
         self._cache = None
         if len(self.recent) > self.fold_threshold:
             self.fold()
@@ -178,7 +196,7 @@ class RankOrder(ABC):
         """
 
     @abstractmethod
-    def _move(self, idx: np.ndarray, keys: np.ndarray) -> None:
+    def _move(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None) -> None:
         """Updates ``slot``, ``n``, ``stale``, ``recent`` and ``above`` for :meth:`set_keys`."""
 
     @abstractmethod
@@ -265,7 +283,7 @@ class NumpyRankOrder(RankOrder):
         lo += sorted_[np.minimum(lo, n - 1)] < keys
         return np.minimum(lo, n).astype(POS)
 
-    def _move(self, idx: np.ndarray, keys: np.ndarray) -> None:
+    def _move(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None = None) -> None:
         cur = self.slot[idx]
         in_sorted = cur >= 0
         in_recent = cur < -1

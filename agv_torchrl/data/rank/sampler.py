@@ -28,7 +28,7 @@ from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 
 import agv_torchrl.data.rank as _package  # DEFAULT_BACKEND and HAVE_NUMBA, read at each use
-from agv_torchrl.data.rank._numba import NumbaRankOrder
+from agv_torchrl.data.rank._numba import NumbaRankLaw, NumbaRankOrder
 from agv_torchrl.data.rank.inputs import check_filled, check_values, flat_index, priority_values
 from agv_torchrl.data.rank.keys import pack, priorities_of, slots_of
 from agv_torchrl.data.rank.law import _RankLaw
@@ -42,6 +42,7 @@ logger = logging.getLogger(__name__)
 #: Backends accepted by ``RankPrioritizedSampler(backend=...)``.
 BACKENDS = ("numba", "numpy")
 _ORDERS: dict[str, type[RankOrder]] = {"numba": NumbaRankOrder, "numpy": NumpyRankOrder}
+_LAWS: dict[str, type[_RankLaw]] = {"numba": NumbaRankLaw, "numpy": _RankLaw}
 
 _STATE_VERSION = 1
 _METADATA_FILE = "rank_sampler_metadata.json"
@@ -229,7 +230,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         self._init()
 
     def _build_rank_table(self) -> None:
-        self._law = _RankLaw(self._alpha, self._max_capacity)
+        self._law = _LAWS[self._order.backend](self._alpha, self._max_capacity)
 
     # the order's state and steps, under the names the tests and debugging use
     _slot = _order_view("slot", "Per slot: -1 (empty), else the entry's key.")
@@ -308,6 +309,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         self.__dict__.update(state)
         if self._order.backend == "numba" and not _package.HAVE_NUMBA:
             self._order = self._order.converted(NumpyRankOrder)
+            self._build_rank_table()
 
     def _maybe_init_from_storage(self, storage: Storage | None) -> None:
         # the parent rebuilds its trees here; priorities stay on the CPU
@@ -397,8 +399,34 @@ class RankPrioritizedSampler(PrioritizedSampler):
         checks that every index holds an entry.
         """
         idx = flat_index(index, storage)
-        n = idx.shape[0]
-        value = priority_values(priority, n, self.reduce)
+        value = priority_values(priority, idx.shape[0], self.reduce)
+        if idx.shape[0] == 0:
+            return
+        # the backend's one-pass checks and keys; None: none, or a fault the checks name
+        fast = self._order.prepare(idx, value, self._eps, len(storage) if filled_only else -1)
+        if fast is None:
+            idx, value = self._checked_update(idx, value, storage, filled_only)
+            if idx.shape[0] == 0:
+                return
+            idx, keys, vmax, finite = self._order.keys_of(idx, value, self._eps)
+            cur = None
+        else:
+            idx, keys, cur, vmax, finite = fast
+            if idx.shape[0] == 0:
+                return
+        if not finite:
+            raise ValueError(
+                f"priorities overflow float32 once eps is added: got {vmax}; no priority "
+                "was changed"
+            )
+        if self._max_raw is None or vmax > self._max_raw:
+            self._max_raw = vmax
+        self._order.set_keys(idx, keys, cur)
+
+    def _checked_update(
+        self, idx: np.ndarray, value: np.ndarray, storage: Storage | None, filled_only: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The indices (without the -1 "no write" ones) and values of a valid update; raises otherwise."""
         if (idx < -1).any():
             bad = idx[idx < -1]
             raise IndexError(
@@ -409,9 +437,8 @@ class RankPrioritizedSampler(PrioritizedSampler):
         keep = idx >= 0
         if not keep.all():
             idx, value = idx[keep], value[keep]
-            n = idx.shape[0]
-        if n == 0:
-            return
+        if idx.shape[0] == 0:
+            return idx, value
         if int(idx.max()) >= self._max_capacity:
             bad = idx[idx >= self._max_capacity]
             raise IndexError(
@@ -421,12 +448,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         if filled_only:
             check_filled(idx, self._order.slot, len(storage))
         check_values(value, idx)
-        idx, keys, vmax, finite = self._order.keys_of(idx, value, self._eps)
-        if self._max_raw is None or vmax > self._max_raw:
-            self._max_raw = vmax
-        if not finite:
-            raise ValueError(f"priorities overflow float32 once eps is added: got {vmax}")
-        self._order.set_keys(idx, keys)
+        return idx, value
 
     # ------------------------------------------------------------- read side
     def _uniform(self, n: int) -> np.ndarray:
@@ -484,11 +506,12 @@ class RankPrioritizedSampler(PrioritizedSampler):
         u = self._uniform(2 * batch_size)
         # the ranks are drawn and resolved in increasing order (cache-friendly
         # searches), then the batch is put in a uniformly random order
-        ranks = self._law.mixture_ranks(u[:batch_size], u[batch_size:], n, self._offset)
+        ranks, weight = self._law.sample_batch(
+            u[:batch_size], u[batch_size:], n, self._offset, self._beta
+        )
         slots = self._order.slots_at_ranks(ranks)
         shuffle = self._permutation(batch_size)
         index = torch.from_numpy(slots[shuffle])
-        weight = self._law.weights(ranks, n, self._offset, self._beta)
         weight = torch.from_numpy(weight[shuffle])
         device = self._device
         if device is None:
