@@ -19,6 +19,11 @@ defaults:
 seed: 0
 device: cpu
 resume: null
+# one actor and one critic for all AGVs (parameter sharing, as BenchMARL does by
+# default): every AGV's experience trains the same networks (docs/results.md#safe-agvs);
+# the paper presets keep one network per AGV
+algo:
+  share_params: true
 # the default budget: with the teacher the default setup has converged by then
 # (docs/results.md#safe-agvs); the paper presets keep the paper's 30000 (5000 for one AGV)
 train:

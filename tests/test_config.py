@@ -118,6 +118,9 @@ class TestRulesOfTheWorld:
     def test_the_default_run_is_taught_and_the_paper_presets_are_not(self):
         algo = to_config(_compose()).algo
         assert (algo.teacher, algo.imitation, algo.teacher_share) == ("potential_field", 10, 0.25)
+        assert algo.share_params  # one actor and one critic for all AGVs
+        assert to_config(_compose("algo=ddpg")).algo.share_params  # whatever the algorithm
+        assert not to_config(_compose("algo.share_params=false")).algo.share_params
         for preset in ("paper_single", "paper_dual", "paper_quad"):
             cfg = to_config(_compose(f"+experiment={preset}"))
             assert (cfg.algo.teacher, cfg.algo.imitation, cfg.algo.teacher_share) == ("none", 0, 0)
@@ -206,7 +209,8 @@ class TestRecordedAlgorithm:
 
         cfg = to_config(_compose("~algo"))
         taught = dict(teacher="potential_field", imitation=10.0, teacher_share=0.25)  # teacher=
-        assert cfg.algo == AlgoConfig(**taught) and cfg.algo.name == "maddpg_per"
+        shared = dict(share_params=True)  # config.yaml's algo section
+        assert cfg.algo == AlgoConfig(**taught, **shared) and cfg.algo.name == "maddpg_per"
         assert cfg.buffer == BufferConfig() and cfg.buffer.sampler == "rank"
 
     @pytest.mark.parametrize(

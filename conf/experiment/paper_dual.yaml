@@ -5,6 +5,9 @@ defaults:
   - override /env: dual_agv
   - override /env_rules: paper
   - override /teacher: none
+# the paper trains one network per AGV
+algo:
+  share_params: false
 train:
   episodes: 30000
 eval:

@@ -6,6 +6,9 @@ defaults:
   - override /env: single_agv
   - override /env_rules: paper
   - override /teacher: none
+# the paper trains one network per AGV
+algo:
+  share_params: false
 train:
   episodes: 5000
   # a departure: 4 updates per 100 transitions. The paper does not give its update
