@@ -17,6 +17,25 @@ from agv_torchrl.training.run_dir import RunDir, run_dir_of
 
 #: worlds simulated at once by :func:`evaluate_checkpoint` (more episodes run in chunks)
 CHECKPOINT_EVAL_WORLDS = 1000
+#: AGV-steps one chunk of :func:`evaluate_checkpoint` may hold (its rollout is kept whole
+#: in memory: 125 worlds x 500 steps x 64 AGVs would be 4e6, several GB beside the run's
+#: replay buffer)
+CHECKPOINT_EVAL_AGV_STEPS = 1_000_000
+
+
+def eval_worlds(episodes: int, n_agents: int, max_steps: int) -> int:
+    """Worlds :func:`evaluate_checkpoint` simulates at once: all ``episodes`` up to
+    :data:`CHECKPOINT_EVAL_WORLDS`, and no more than :data:`CHECKPOINT_EVAL_AGV_STEPS`
+    AGV-steps (at least one world).
+
+    Examples:
+        >>> eval_worlds(1000, n_agents=2, max_steps=25)
+        1000
+        >>> eval_worlds(125, n_agents=64, max_steps=500)
+        31
+    """
+    per_world = n_agents * max_steps
+    return max(1, min(episodes, CHECKPOINT_EVAL_WORLDS, CHECKPOINT_EVAL_AGV_STEPS // per_world))
 
 
 @torch.no_grad()
@@ -92,8 +111,9 @@ def evaluate_checkpoint(
         raise ValueError(f"gif_episodes={gif_episodes!r}: expected an integer >= 0")
     trained = load_checkpoint(checkpoint, device=device)
     state_path = trained.path
+    scenario = trained.config.env
     env = trained.make_env(
-        num_envs=min(episodes, CHECKPOINT_EVAL_WORLDS),
+        num_envs=eval_worlds(episodes, scenario.n_agents, scenario.max_steps),
         seed=seed,
         terminate_on_completion=False,
         validate_actions=False,

@@ -22,6 +22,31 @@ class TestEvaluate:
         again = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=0)
         assert again["coverage"] == summary["coverage"]  # deterministic on fixed seeds
 
+    def test_large_fleets_are_evaluated_in_chunks_of_bounded_memory(
+        self, tiny_config, tmp_path, monkeypatch
+    ):
+        # a chunk's whole rollout stays in memory: its AGV-steps are bounded, and the
+        # episodes counted are exactly the ones asked for, whatever the chunking
+        from agv_torchrl.training import evaluation
+
+        assert evaluation.eval_worlds(1000, n_agents=2, max_steps=25) == 1000
+        assert evaluation.eval_worlds(125, n_agents=64, max_steps=500) == 31
+        assert evaluation.eval_worlds(5, n_agents=64, max_steps=10**6) == 1  # at least one
+        Trainer(tiny_config(eval={"final_episodes": 0}), tmp_path).train()
+        cfg = tiny_config()
+        per_world = cfg.env.n_agents * cfg.env.max_steps
+        monkeypatch.setattr(evaluation, "CHECKPOINT_EVAL_AGV_STEPS", 7 * per_world)
+        built = []
+        make_env = evaluation.load_checkpoint(tmp_path).make_env.__func__
+
+        def spy(self, **kwargs):
+            built.append(kwargs["num_envs"])
+            return make_env(self, **kwargs)
+
+        monkeypatch.setattr(type(evaluation.load_checkpoint(tmp_path)), "make_env", spy)
+        summary = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=0)
+        assert built == [7] and summary["episodes"] == 30
+
     def test_agv_eval_command_line(self, tiny_config, tmp_path):
         import json
         import subprocess
