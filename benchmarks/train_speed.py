@@ -11,6 +11,16 @@ costs. ``--full`` runs the 30000 episodes instead and reports the measured time.
     python benchmarks/train_speed.py --full        # the whole 30000-episode run
     python benchmarks/train_speed.py --compile     # one update, eager against torch.compile
 
+``--against REV`` times whole default runs back to back in one invocation: the
+default ``agv-train`` of the commit ``REV`` (checked out in a temporary git worktree
+and run from it) at 30000 episodes, today's default at 30000 episodes and
+today's default at its own budget (``train.episodes`` of ``conf/config.yaml``),
+each as its own ``python -m agv_torchrl.train`` process on ``--threads``
+threads, one after the other, and reports each run's wall time and its
+``timings.json`` split::
+
+    python benchmarks/train_speed.py --against 4cd36f1   # the commit before issue 14
+
 ``--compile`` fills the default run's buffer with a few collected batches, samples
 one batch of 1024 and times the update on it (the loss's forward and backward and
 both Adam steps), eager and with the loss module under ``torch.compile``
@@ -21,8 +31,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import torch
 
@@ -37,8 +51,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--algo", default="maddpg_per")
     parser.add_argument("--compile", action="store_true", help="eager vs torch.compile update")
+    parser.add_argument("--against", metavar="REV", help="time default runs of REV and today")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.against:
+        compare_default_runs(args)
+        return
     if args.compile:
         compare_compiled_update(args)
         return
@@ -78,6 +96,59 @@ def main() -> None:
         "training_fps": round(frames / t["total"], 1),
         "projected_30000_episode_run_s": round(projected, 1),
     }
+    print(json.dumps(report, indent=1))
+
+
+def _timed_run(code: Path, overrides: list[str], threads: int, out: Path) -> dict:
+    """One ``agv-train`` process importing the package under ``code``; its wall time and split."""
+    env = {**os.environ, "PYTHONPATH": str(code), "OMP_NUM_THREADS": str(threads)}
+    command = [sys.executable, "-m", "agv_torchrl.train", *overrides]
+    command += ["train.progress=false", f"hydra.run.dir={out}"]
+    start = time.perf_counter()
+    subprocess.run(command, cwd=code, env=env, check=True, capture_output=True)
+    wall = time.perf_counter() - start
+    timings = json.loads((out / "timings.json").read_text())
+    return {"wall_s": round(wall, 1), "timings_s": {k: round(v, 1) for k, v in timings.items()}}
+
+
+def compare_default_runs(args) -> None:
+    """The default run of ``args.against`` and of today's code, back to back (see the docs)."""
+    repo = Path(__file__).resolve().parents[1]
+    rev = subprocess.run(
+        ["git", "-C", str(repo), "rev-parse", "--short", args.against],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    today = compose_config([]).train.episodes
+    with tempfile.TemporaryDirectory() as tmp:
+        before = Path(tmp) / "before"
+        subprocess.run(
+            ["git", "-C", str(repo), "worktree", "add", "--detach", str(before), rev],
+            check=True,
+            capture_output=True,
+        )
+        try:
+            runs = {
+                f"{rev}, 30000 episodes": (before, ["train.episodes=30000"]),
+                "today, 30000 episodes": (repo, ["train.episodes=30000"]),
+                f"today, its default budget ({today} episodes)": (repo, []),
+            }
+            report = {
+                "command": f"python benchmarks/train_speed.py --against {args.against}",
+                "threads": args.threads,
+            }
+            for i, (name, (code, overrides)) in enumerate(runs.items()):
+                report[name] = _timed_run(code, overrides, args.threads, Path(tmp) / f"run{i}")
+                print(name, json.dumps(report[name]), flush=True)
+        finally:
+            subprocess.run(
+                ["git", "-C", str(repo), "worktree", "remove", "--force", str(before)],
+                check=False,
+                capture_output=True,
+            )
+    old, new = report[f"{rev}, 30000 episodes"]["wall_s"], report["today, 30000 episodes"]["wall_s"]
+    report["today_over_before_at_30000"] = round(new / old, 3)
     print(json.dumps(report, indent=1))
 
 
