@@ -223,8 +223,14 @@ def plot(groups: dict, baselines: dict, path: Path) -> None:
         ax.set_title(title)
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    # one row of short names; long ones (several setups) in two columns, the figure
+    # taller by the legend's rows so that nothing is cut off
+    ncol = len(labels) if sum(map(len, labels)) < 110 else 2
+    rows = math.ceil(len(labels) / ncol)
+    fig.set_figheight(3.6 + 0.25 * rows)
+    legend_share = (0.3 + 0.25 * rows) / fig.get_figheight()
+    fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8)
+    fig.tight_layout(rect=(0, legend_share, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     print(f"figure: {path}")
