@@ -37,13 +37,14 @@ class TestEvaluate:
         per_world = cfg.env.n_agents * cfg.env.max_steps
         monkeypatch.setattr(evaluation, "CHECKPOINT_EVAL_AGV_STEPS", 7 * per_world)
         built = []
-        make_env = evaluation.load_checkpoint(tmp_path).make_env.__func__
+        trained = type(evaluation.load_checkpoint(tmp_path))
+        make_env = trained.make_env
 
         def spy(self, **kwargs):
             built.append(kwargs["num_envs"])
             return make_env(self, **kwargs)
 
-        monkeypatch.setattr(type(evaluation.load_checkpoint(tmp_path)), "make_env", spy)
+        monkeypatch.setattr(trained, "make_env", spy)
         summary = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=0)
         assert built == [7] and summary["episodes"] == 30
 

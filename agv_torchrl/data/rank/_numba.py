@@ -330,6 +330,7 @@ if _numba is not None:
             v = value[comp[i] - s * n]
             if s < -1 or s >= cap or not (0.0 <= v < np.inf):
                 ok = False
+                break
             if i + 1 < n and comp[i + 1] // n == s:
                 continue
             vmax = max(vmax, v)
@@ -346,7 +347,7 @@ if _numba is not None:
         if filled >= 0:
             for i in range(u):
                 if cur[i] == -1 and slots[i] >= filled:
-                    ok = False
+                    return False, slots[:0], slots[:0], slots[:0], vmax, True
         keys, finite = _nb_pack(stored[:u], slots[:u])
         return ok, slots[:u], keys, cur, vmax, finite
 

@@ -406,14 +406,14 @@ class RankPrioritizedSampler(PrioritizedSampler):
         fast = self._order.prepare(idx, value, self._eps, len(storage) if filled_only else -1)
         if fast is None:
             idx, value = self._checked_update(idx, value, storage, filled_only)
-            if idx.shape[0] == 0:
+            if idx.shape[0] == 0:  # only "no write" indices
                 return
             idx, keys, vmax, finite = self._order.keys_of(idx, value, self._eps)
             cur = None
         else:
             idx, keys, cur, vmax, finite = fast
-            if idx.shape[0] == 0:
-                return
+        if idx.shape[0] == 0:  # only "no write" indices
+            return
         if not finite:
             raise ValueError(
                 f"priorities overflow float32 once eps is added: got {vmax}; no priority "
