@@ -31,6 +31,8 @@ if TYPE_CHECKING:
 
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
 WANDB_MODES = ("offline", "online")
+#: what picks ``checkpoints/best.pt`` among the periodic evaluations (``checkpoint.best``)
+BEST_METRICS = ("none", "coverage", "reward")
 ALGORITHMS = ("ddpg", "ddpg_per", "maddpg", "maddpg_per")
 
 
@@ -284,19 +286,29 @@ class CheckpointConfig:
     run has ended normally (by default it is deleted then: it is most of a run
     directory's size, about 0.5 GB for two AGVs).
 
+    ``best`` keeps, besides, the policy of the best periodic evaluation
+    (``eval.interval``, on the validation worlds of ``eval.seed``) in
+    ``best.pt``, and the final held-out evaluation is then of ``best.pt``:
+    ``coverage`` (ties: fewer collisions), ``reward``, or ``none`` (the final
+    evaluation is of ``last.pt``).
+
     Examples:
         >>> CheckpointConfig(interval=0).save_buffer, CheckpointConfig().keep_buffer
-        (True, False)"""
+        (True, False)
+        >>> CheckpointConfig(best="coverage").best
+        'coverage'"""
 
     interval: int = 5000
     save_buffer: bool = True
     keep_buffer: bool = False
+    best: str = "none"
 
     def __post_init__(self) -> None:
         if self.interval < 0:
             raise ValueError(
                 f"checkpoint.interval={self.interval!r}: expected >= 0 (0: only at the end)"
             )
+        _choice("checkpoint.best", self.best, BEST_METRICS)
 
 
 @dataclass

@@ -80,6 +80,10 @@ def _main(cfg: DictConfig) -> float:
     log.info("metrics: %s", run.metrics)
     log.info("curves: %s", run.curves)
     log.info("checkpoint: %s", run.last_checkpoint)
+    if config.checkpoint.best != "none" and run.best_checkpoint.exists():
+        log.info(
+            "best checkpoint (checkpoint.best=%s): %s", config.checkpoint.best, run.best_checkpoint
+        )
     return _objective(config, run, summary["episode"])
 
 
@@ -117,12 +121,17 @@ def _final_evaluation(config: Config, run: RunDir, episode: int) -> tuple[str, i
     )
     if problem is not None:
         return f"{none} ({path}: {problem})", logging.WARNING
+    picked = ""
+    if "run_episodes" in final:
+        picked = (
+            f", the best of the periodic evaluations (checkpoint.best={config.checkpoint.best})"
+        )
     return (
         f"eval coverage {final['coverage']:.3f} ± {final['coverage_ci95']:.3f}, eval collision "
         f"rate {final['collision_rate']:.4f} ± {final['collision_rate_ci95']:.4f}, eval reward "
         f"{final['reward']:.2f} ± {final['reward_ci95']:.2f}: the final held-out evaluation "
         f"({path}: {final['episodes']} worlds, seed {final['seed']}, checkpoint at episode "
-        f"{final['train_episodes']}; mean ± 95% half-width over the worlds)",
+        f"{final['train_episodes']}{picked}; mean ± 95% half-width over the worlds)",
         logging.INFO,
     )
 

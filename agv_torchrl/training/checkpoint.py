@@ -127,6 +127,20 @@ def write_checkpoint(
     return path
 
 
+def write_best(state: dict, run: RunDir) -> Path:
+    """Writes ``checkpoints/best.pt`` (no buffer; ``last.pt`` is left as it is).
+
+    Examples:
+        >>> import tempfile
+        >>> run = RunDir(tempfile.mkdtemp())
+        >>> write_best({"format_version": FORMAT_VERSION}, run).name, run.last_checkpoint.exists()
+        ('best.pt', False)
+    """
+    run.checkpoints.mkdir(parents=True, exist_ok=True)
+    _atomic_save(state, run.best_checkpoint)
+    return run.best_checkpoint
+
+
 def buffer_manifest(directory: Path) -> dict[str, list]:
     """``{relative path: [size in bytes, sha256]}`` of every file below ``directory``.
 

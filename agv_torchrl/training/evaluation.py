@@ -89,6 +89,7 @@ def evaluate_checkpoint(
     gif_episodes: int = 3,
     out_dir: str | Path | None = None,
     device: str | None = None,
+    run_episodes: int | None = None,
 ) -> dict:
     """Evaluates a checkpoint on ``episodes`` held-out worlds; writes ``eval.json`` (and a GIF).
 
@@ -100,6 +101,9 @@ def evaluate_checkpoint(
         out_dir: where ``eval.json`` and ``eval.gif`` go (default:
             :func:`default_out_dir`, inside the run).
         device: where the policy and the worlds run (default: the run's device).
+        run_episodes: the episodes of the run the checkpoint was picked from
+            (``best.pt``), recorded in ``eval.json`` beside the checkpoint's own
+            ``train_episodes``.
 
     Returns:
         The summary: mean and 95% half-width of reward, coverage, collision rate,
@@ -126,6 +130,8 @@ def evaluate_checkpoint(
         n_agents=trained.config.env.n_agents,
         train_episodes=trained.counters["episode"],
     )
+    if run_episodes is not None:
+        summary["run_episodes"] = int(run_episodes)
     out = Path(out_dir) if out_dir is not None else default_out_dir(state_path, seed, episodes)
     out.mkdir(parents=True, exist_ok=True)
     summary["out_dir"] = str(out)

@@ -10,7 +10,8 @@ through it::
       curves.png                training curves
       timings.json              wall seconds per phase
       eval.json, eval.gif       the final held-out evaluation (what agv-report reads)
-      checkpoints/              episode_N.pt, last.pt, last_buffer/ (the replay buffer)
+      checkpoints/              episode_N.pt, last.pt, last_buffer/ (the replay buffer),
+                                best.pt (the best periodic evaluation's, checkpoint.best)
       evaluations/<ckpt>_seed<S>_episodes<N>/   later agv-eval runs
       logs/                     TorchRL logger output (logger=csv|tensorboard)
 """
@@ -126,6 +127,10 @@ class RunDir:
     @property
     def last_checkpoint(self) -> Path:
         return self.checkpoints / "last.pt"
+
+    @property
+    def best_checkpoint(self) -> Path:
+        return self.checkpoints / "best.pt"
 
     @property
     def logs(self) -> Path:
@@ -323,8 +328,11 @@ def read_metrics(path: str | Path) -> dict[str, list[float]]:
 def final_eval_problem(summary: dict, *, train_episodes: int, episodes: int, seed: int):
     """Why an ``eval.json`` is not the run's final evaluation (``None`` if it is).
 
-    The final evaluation is of the last checkpoint (``train_episodes``), on
-    ``eval.final_episodes`` worlds seeded by ``eval.final_seed``.
+    The final evaluation is of the run's end (``train_episodes`` episodes), on
+    ``eval.final_episodes`` worlds seeded by ``eval.final_seed``: of the last
+    checkpoint, or of ``best.pt`` (``checkpoint.best``), whose ``eval.json``
+    records the run's episodes as ``run_episodes`` beside its own
+    ``train_episodes``.
 
     Examples:
         >>> final_eval_problem({"train_episodes": 8, "episodes": 10, "seed": 3},
@@ -333,9 +341,14 @@ def final_eval_problem(summary: dict, *, train_episodes: int, episodes: int, see
         >>> final_eval_problem({"train_episodes": 4, "episodes": 10, "seed": 3},
         ...                    train_episodes=8, episodes=10, seed=3)[:38]
         "eval.json is not the run's final evalu"
+        >>> final_eval_problem({"train_episodes": 4, "run_episodes": 8, "episodes": 10, "seed": 3},
+        ...                    train_episodes=8, episodes=10, seed=3) is None  # best.pt's
+        True
     """
     expected = {"train_episodes": train_episodes, "episodes": episodes, "seed": seed}
     found = {k: summary.get(k) for k in expected}
+    if "run_episodes" in summary:  # best.pt, selected from a run of run_episodes episodes
+        found["train_episodes"] = summary["run_episodes"]
     if found == expected:
         return None
     return f"eval.json is not the run's final evaluation (found {found}, expected {expected})"

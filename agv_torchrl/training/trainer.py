@@ -42,6 +42,7 @@ from agv_torchrl.training.checkpoint import (
     check_same_run,
     read_checkpoint,
     remove_buffer,
+    write_best,
     write_checkpoint,
 )
 from agv_torchrl.training.curves import plot_training_curves
@@ -189,6 +190,8 @@ class Trainer:
         #: the batch whose updates are under way: its metrics row and losses so far
         self._open_batch: dict | None = None
         self._resumed_from: Path | None = None
+        #: the best periodic evaluation so far (checkpoint.best): metric, score, episode
+        self.best: dict | None = None
         torch.manual_seed(cfg.seed)
         self._setup_envs(make_env if env_factory is None else env_factory)
         self._setup_learner()
@@ -289,6 +292,7 @@ class Trainer:
             # the Gumbel noise of exploration and of the actor loss, on a GPU
             "cuda_rng": torch.cuda.get_rng_state_all() if self._on_cuda else None,
             "open_batch": self._open_batch,
+            "best": self.best,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -302,6 +306,10 @@ class Trainer:
         self.optim_critic.load_state_dict(state["optim_critic"])
         self.counters = Counters.from_dict(state["counters"])
         self._open_batch = state.get("open_batch")  # older checkpoints: None
+        best = state.get("best")  # a resume under another checkpoint.best starts afresh
+        self.best = (
+            best if best is not None and best["metric"] == self.cfg.checkpoint.best else None
+        )
         self.collector.update_policy_weights_()  # its copy of the exploration policy
         self.buffer_rng.set_state(state["buffer_rng"])
         self.env.rng.set_state(state["env_rng"])
@@ -326,6 +334,26 @@ class Trainer:
             log.warning("no replay buffer next to %s: resuming with an empty buffer", state["path"])
         self.load_state_dict(state)
         self._resumed_from = state["path"]
+        self._set_aside_foreign_best()
+
+    def _set_aside_foreign_best(self) -> None:
+        """A ``best.pt`` that this resumed run's record does not name (written after the
+        checkpoint resumed from, on a path the run no longer takes) becomes
+        ``best_superseded.pt``, so that it is never delivered as this run's best."""
+        path = self.run.best_checkpoint
+        if not path.exists():
+            return
+        on_disk = read_checkpoint(path)["counters"]["episode"]
+        if self.best is None or on_disk != self.best["episode"]:
+            aside = path.with_name("best_superseded.pt")
+            path.replace(aside)
+            log.warning(
+                "%s (episode %d) is not the best of the run resumed at episode %d: moved to %s",
+                path,
+                on_disk,
+                self.counters.episode,
+                aside,
+            )
 
     def save(self, name: str, *, with_buffer: bool = True) -> Path:
         """Writes ``checkpoints/<name>.pt`` and ``checkpoints/last.pt`` (with the buffer)."""
@@ -437,6 +465,18 @@ class Trainer:
         )
         return summarize(metrics)
 
+    def _keep_best(self, ev: dict[str, float]) -> None:
+        """Writes ``best.pt`` when this periodic evaluation beats the best so far."""
+        metric = self.cfg.checkpoint.best
+        if metric == "none":
+            return
+        # coverage ties go to the fewer collisions; equal scores to the earlier evaluation
+        scores = {"coverage": [ev["coverage"], -ev["collision_rate"]], "reward": [ev["reward"]]}
+        score = scores[metric]
+        if self.best is None or score > self.best["score"]:
+            self.best = {"metric": metric, "score": score, "episode": self.counters.episode}
+            write_best(self.state_dict(), self.run)
+
     def _log(self, row: dict) -> None:
         self.run.append_metrics(row)
         if self.logger is not None:
@@ -527,6 +567,7 @@ class Trainer:
                 if last or self._crossed(cfg.eval.interval, before):
                     with self._timed("evaluate"):
                         ev = self.evaluate()
+                        self._keep_best(ev)
                     row.update(
                         eval_reward=ev["reward"],
                         eval_coverage=ev["coverage"],
@@ -569,18 +610,28 @@ class Trainer:
             "run_dir": str(self.run.root),
         }
 
+    @property
+    def final_checkpoint(self) -> Path:
+        """What the run delivers: ``best.pt`` under ``checkpoint.best``, else ``last.pt``."""
+        if self.cfg.checkpoint.best != "none" and self.run.best_checkpoint.exists():
+            return self.run.best_checkpoint
+        return self.run.last_checkpoint
+
     def _finish(self) -> None:
-        """Training curves; after a normal end, the final held-out evaluation of ``last.pt``
-        (``eval.json``), and the replay buffer goes unless ``checkpoint.keep_buffer``."""
+        """Training curves; after a normal end, the final held-out evaluation of
+        :attr:`final_checkpoint` (``eval.json``), and the replay buffer goes unless
+        ``checkpoint.keep_buffer``."""
         if self.run.metrics.exists():
             plot_training_curves(self.run.metrics, self.run.curves)
         done = self._open_batch is None and self.counters.episode >= self.cfg.train.episodes
         if self._stop_signal is not None and not done:  # interrupted: keep what a resume needs
             return
-        last = self.run.last_checkpoint
-        if self.cfg.eval.final_episodes and last.exists():
+        final = self.final_checkpoint
+        if self.cfg.eval.final_episodes and final.exists():
             evaluate_checkpoint(
-                last,
+                final,
+                # best.pt: the run it was picked from (its own episode is in its counters)
+                run_episodes=self.counters.episode if final != self.run.last_checkpoint else None,
                 episodes=self.cfg.eval.final_episodes,
                 seed=self.cfg.eval.final_seed,
                 gif_episodes=3,

@@ -10,11 +10,14 @@ algo:
   share_params: false
 train:
   episodes: 30000
+  update_every: 100
 eval:
   interval: 1000
   episodes: 200
 checkpoint:
   interval: 10000
+  # the paper evaluates the policy at the end of training
+  best: none
 hydra:
   sweep:
     dir: multirun/paper_dual/${now:%Y-%m-%d_%H-%M-%S}

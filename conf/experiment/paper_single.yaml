@@ -20,6 +20,8 @@ eval:
   episodes: 200
 checkpoint:
   interval: 0
+  # the paper evaluates the policy at the end of training
+  best: none
 hydra:
   sweep:
     dir: multirun/paper_single/${now:%Y-%m-%d_%H-%M-%S}

@@ -393,3 +393,83 @@ class TestCrashWindows:
         cfg = tiny_config(train={"episodes": 16}, eval={"final_episodes": 0})
         cfg.resume = str(tmp_path / "checkpoints" / "last.pt")
         assert Trainer(cfg, tmp_path).counters.episode == 12  # not refused as stale
+
+
+class TestBestCheckpoint:
+    """``checkpoint.best``: best.pt holds the best periodic evaluation's policy."""
+
+    def test_best_pt_follows_the_best_score_and_the_final_evaluation_reads_it(
+        self, tiny_config, tmp_path, monkeypatch
+    ):
+        cfg = tiny_config(train={"episodes": 12}, checkpoint={"best": "coverage"})
+        trainer = Trainer(cfg, tmp_path)
+        scores = iter([0.5, 0.75, 0.75])  # the second is best; the third only ties
+        monkeypatch.setattr(
+            trainer,
+            "evaluate",
+            lambda: {"coverage": next(scores), "collision_rate": 0.01, "reward": 1.0},
+        )
+        trainer.train()
+        best = read_checkpoint(tmp_path / "checkpoints" / "best.pt")
+        assert best["counters"]["episode"] == 8
+        assert best["best"] == {"metric": "coverage", "score": [0.75, -0.01], "episode": 8}
+        assert trainer.final_checkpoint == tmp_path / "checkpoints" / "best.pt"
+        final = json.loads((tmp_path / "eval.json").read_text())
+        assert (final["train_episodes"], final["run_episodes"]) == (8, 12)
+        assert Path(final["checkpoint"]).name == "best.pt"
+        # the same weights as the checkpoint at that episode
+        at_8 = read_checkpoint(tmp_path / "checkpoints" / "episode_8.pt")["loss"]
+        assert all(torch.equal(at_8[k], v) for k, v in best["loss"].items())
+
+    def test_coverage_ties_go_to_fewer_collisions_and_reward_is_its_own_metric(
+        self, tiny_config, tmp_path
+    ):
+        trainer = Trainer(tiny_config(checkpoint={"best": "coverage"}), tmp_path / "a")
+        for episode, ev in enumerate(
+            [(0.5, 0.02, 9.0), (0.5, 0.01, 1.0), (0.5, 0.03, 9.0)], start=1
+        ):
+            trainer.counters.episode = episode
+            trainer._keep_best(dict(zip(("coverage", "collision_rate", "reward"), ev, strict=True)))
+        assert trainer.best["episode"] == 2
+        trainer = Trainer(tiny_config(checkpoint={"best": "reward"}), tmp_path / "b")
+        for episode, reward in enumerate([1.0, 3.0, 2.0], start=1):
+            trainer.counters.episode = episode
+            trainer._keep_best({"coverage": 1.0 - episode, "collision_rate": 0.0, "reward": reward})
+        assert trainer.best["episode"] == 2
+
+    def test_without_it_no_best_pt_and_last_pt_is_evaluated(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(), tmp_path)
+        trainer.train()
+        assert not (tmp_path / "checkpoints" / "best.pt").exists()
+        final = json.loads((tmp_path / "eval.json").read_text())
+        assert Path(final["checkpoint"]).name == "last.pt" and "run_episodes" not in final
+
+    def test_the_best_record_resumes_and_a_later_branch_s_best_is_set_aside(
+        self, tiny_config, tmp_path
+    ):
+        cfg = tiny_config(train={"episodes": 12}, checkpoint={"best": "coverage"})
+        Trainer(cfg, tmp_path).train()
+        ckpt = tmp_path / "checkpoints"
+        record = read_checkpoint(ckpt / "best.pt")["best"]
+        cfg = tiny_config(train={"episodes": 16}, checkpoint={"best": "coverage"})
+        cfg.resume = str(ckpt / "last.pt")
+        assert Trainer(cfg, tmp_path).best == record  # from last.pt; best.pt stays
+        assert (ckpt / "best.pt").exists()
+        # resumed at episode 4 while best.pt is of a later episode: not this branch's best
+        later = read_checkpoint(ckpt / "best.pt")
+        later["counters"] = {**later["counters"], "episode": 12}
+        later["best"] = {**later["best"], "episode": 12}
+        later.pop("path")  # read_checkpoint adds it
+        torch.save(later, ckpt / "best.pt")
+        shutil.rmtree(ckpt / "last_buffer")  # an older checkpoint resumes without its buffer
+        (ckpt / "BUFFER_REMOVED").touch()
+        cfg.resume = str(ckpt / "episode_4.pt")
+        resumed = Trainer(cfg, tmp_path)
+        assert not (ckpt / "best.pt").exists() and (ckpt / "best_superseded.pt").exists()
+        assert resumed.best is None or resumed.best["episode"] <= 4
+
+    def test_an_unknown_metric_names_the_allowed_ones(self):
+        from agv_torchrl.config import CheckpointConfig
+
+        with pytest.raises(ValueError, match=r"checkpoint.best='loss': expected one of"):
+            CheckpointConfig(best="loss")
