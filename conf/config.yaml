@@ -26,17 +26,11 @@ algo:
   share_params: true
 # the default budget: with the teacher the default setup has converged by then
 # (docs/results.md#safe-agvs); the paper presets keep the paper's 30000 (5000 for one AGV).
-# One update per 50 collected transitions (the paper: per 100): four AGVs converge within
-# the budget on every seed
+# One update per 50 collected transitions (the paper: 100): four AGVs converge within the
+# budget on more seeds (docs/results.md, "Four AGVs: twice the updates")
 train:
   episodes: 12000
   update_every: 50
-# the periodic evaluation on 500 validation worlds (eval.seed, disjoint from the final
-# evaluation's eval.final_seed) picks the policy the run delivers: checkpoints/best.pt
-eval:
-  episodes: 500
-checkpoint:
-  best: coverage
 
 hydra:
   callbacks:

@@ -126,18 +126,13 @@ class TestRulesOfTheWorld:
             assert (cfg.algo.teacher, cfg.algo.imitation, cfg.algo.teacher_share) == ("none", 0, 0)
             assert cfg.algo == AlgoConfig(name=cfg.algo.name, centralised=cfg.algo.centralised)
 
-    def test_the_default_run_updates_twice_as_often_and_delivers_its_best_policy(self):
+    def test_the_default_run_updates_twice_as_often_and_delivers_last_pt(self):
         cfg = to_config(_compose())
-        assert (cfg.train.update_every, cfg.checkpoint.best, cfg.eval.episodes) == (
-            50,
-            "coverage",
-            500,
-        )
+        assert (cfg.train.update_every, cfg.checkpoint.best) == (50, "none")
         for preset, every in (("paper_single", 25), ("paper_dual", 100), ("paper_quad", 100)):
-            cfg = to_config(_compose(f"+experiment={preset}"))
-            assert (cfg.train.update_every, cfg.checkpoint.best) == (every, "none"), preset
-        cfg = to_config(_compose("+experiment=warehouse"))
-        assert (cfg.train.update_every, cfg.checkpoint.best) == (100, "none")
+            assert to_config(_compose(f"+experiment={preset}")).train.update_every == every
+        assert to_config(_compose("+experiment=warehouse")).train.update_every == 100
+        assert to_config(_compose("checkpoint.best=coverage")).checkpoint.best == "coverage"
 
     def test_the_planner_teaches_only_on_a_layout(self):
         with pytest.raises(ValueError, match="algo.teacher='planner' plans on a layout"):

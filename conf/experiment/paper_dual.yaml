@@ -16,8 +16,6 @@ eval:
   episodes: 200
 checkpoint:
   interval: 10000
-  # the paper evaluates the policy at the end of training
-  best: none
 hydra:
   sweep:
     dir: multirun/paper_dual/${now:%Y-%m-%d_%H-%M-%S}

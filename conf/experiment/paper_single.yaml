@@ -20,8 +20,6 @@ eval:
   episodes: 200
 checkpoint:
   interval: 0
-  # the paper evaluates the policy at the end of training
-  best: none
 hydra:
   sweep:
     dir: multirun/paper_single/${now:%Y-%m-%d_%H-%M-%S}

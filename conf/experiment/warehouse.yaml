@@ -27,8 +27,6 @@ buffer:
   capacity: 200000
 checkpoint:
   interval: 0
-  # no periodic evaluation to pick from (eval.interval: 0): the run delivers last.pt
-  best: none
 hydra:
   sweep:
     dir: multirun/warehouse/${now:%Y-%m-%d_%H-%M-%S}

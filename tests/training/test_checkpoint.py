@@ -468,6 +468,18 @@ class TestBestCheckpoint:
         assert not (ckpt / "best.pt").exists() and (ckpt / "best_superseded.pt").exists()
         assert resumed.best is None or resumed.best["episode"] <= 4
 
+    def test_neither_the_periodic_evaluation_nor_the_selection_changes_the_learning(
+        self, tiny_config, tmp_path
+    ):
+        plain = Trainer(tiny_config(train={"episodes": 12}), tmp_path / "plain")
+        plain.train()
+        picky = tiny_config(train={"episodes": 12}, eval={"episodes": 9, "interval": 4})
+        picky.checkpoint.best = "coverage"
+        picked = Trainer(picky, tmp_path / "picked")
+        picked.train()
+        a, b = _params(plain), _params(picked)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
     def test_an_unknown_metric_names_the_allowed_ones(self):
         from agv_torchrl.config import CheckpointConfig
 
