@@ -17,7 +17,10 @@ train:
   num_envs: 16
   episodes: 320
   batch_size: 256
-  update_every: 100
+  # one update per 25 world-steps (per 200 AGV-steps at 8 AGVs): on the tuning seed 0 of
+  # warehouse_8 the policy alone went from 0.49x (one per 100) to 0.93x the planner's
+  # throughput (docs/results.md#learning-fleets)
+  update_every: 25
 eval:
   interval: 0
   episodes: 16
