@@ -193,9 +193,11 @@ def plot(groups: dict, baselines: dict, path: Path) -> None:
         ("stall_rate", "share of AGV-steps stalled"),
     )
     curves = defaultdict(list)  # name -> [(n, mean, half)]
-    single = len({key[0] for key in groups}) == 1  # one setup: name the curves by policy
+    # one setup: name the curves by policy
+    single = len({key[0] for key in groups if not key[0].startswith("screen")}) == 1
     for (label, trained, evaluated, policy), rows in groups.items():
-        if trained == evaluated:  # each run on its own preset
+        # each run on its own preset; single-seed screens (labels "screen: ...") stay in the table
+        if trained == evaluated and not label.startswith("screen"):
             name = policy if single else f"{label}: {policy}"
             for key, _ in panels:
                 mean, half = mean_ci([r[key] for r in rows])
