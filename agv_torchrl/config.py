@@ -32,7 +32,7 @@ if TYPE_CHECKING:
 LOGGERS = ("csv", "tensorboard", "wandb", "none")
 WANDB_MODES = ("offline", "online")
 #: what picks ``checkpoints/best.pt`` among the periodic evaluations (``checkpoint.best``)
-BEST_METRICS = ("none", "coverage", "reward")
+BEST_METRICS = ("none", "coverage", "reward", "throughput")
 ALGORITHMS = ("ddpg", "ddpg_per", "maddpg", "maddpg_per")
 
 
@@ -289,8 +289,9 @@ class CheckpointConfig:
     ``best`` keeps, besides, the policy of the best periodic evaluation
     (``eval.interval``, on the validation worlds of ``eval.seed``) in
     ``best.pt``, and the final held-out evaluation is then of ``best.pt``:
-    ``coverage`` (ties: fewer collisions), ``reward``, or ``none`` (the final
-    evaluation is of ``last.pt``).
+    ``coverage`` (ties: fewer collisions), ``reward``, ``throughput`` (tasks
+    per AGV per 100 steps on a layout; ties: fewer collisions), or ``none``
+    (the final evaluation is of ``last.pt``).
 
     Examples:
         >>> CheckpointConfig(interval=0).save_buffer, CheckpointConfig().keep_buffer
@@ -377,6 +378,17 @@ class Config:
             raise ValueError(
                 "algo.teacher='planner' plans on a layout's grid: use env=warehouse_N (or set "
                 "env.layout), or teacher=potential_field"
+            )
+        if self.checkpoint.best == "throughput" and self.env.layout is None:
+            raise ValueError(
+                "checkpoint.best='throughput' counts the tasks of a layout's lifelong worlds: use "
+                "env=warehouse_N (or set env.layout), or checkpoint.best=coverage"
+            )
+        if self.checkpoint.best != "none" and self.eval.interval == 0:
+            raise ValueError(
+                f"checkpoint.best={self.checkpoint.best!r} with eval.interval=0: best.pt is "
+                "picked among the periodic evaluations; set eval.interval > 0 (episodes "
+                "between evaluations) or checkpoint.best=none"
             )
 
     def to_dict(self) -> dict:

@@ -470,9 +470,9 @@ class Trainer:
         metric = self.cfg.checkpoint.best
         if metric == "none":
             return
-        # coverage ties go to the fewer collisions; equal scores to the earlier evaluation
-        scores = {"coverage": [ev["coverage"], -ev["collision_rate"]], "reward": [ev["reward"]]}
-        score = scores[metric]
+        # coverage and throughput ties go to the fewer collisions; equal scores to the earlier
+        # evaluation
+        score = [ev["reward"]] if metric == "reward" else [ev[metric], -ev["collision_rate"]]
         if self.best is None or score > self.best["score"]:
             self.best = {"metric": metric, "score": score, "episode": self.counters.episode}
             write_best(self.state_dict(), self.run)

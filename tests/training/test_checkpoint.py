@@ -436,6 +436,14 @@ class TestBestCheckpoint:
             trainer.counters.episode = episode
             trainer._keep_best({"coverage": 1.0 - episode, "collision_rate": 0.0, "reward": reward})
         assert trainer.best["episode"] == 2
+        trainer = Trainer(tiny_config(checkpoint={"best": "throughput"}), tmp_path / "c")
+        for episode, ev in enumerate(
+            [(0.2, 0.002, 9.0), (0.3, 0.002, 1.0), (0.3, 0.001, 1.0), (0.1, 0.0, 9.0)], start=1
+        ):
+            trainer.counters.episode = episode
+            keys = ("throughput", "collision_rate", "reward")
+            trainer._keep_best({"coverage": 1.0, **dict(zip(keys, ev, strict=True))})
+        assert trainer.best == {"metric": "throughput", "score": [0.3, -0.001], "episode": 3}
 
     def test_without_it_no_best_pt_and_last_pt_is_evaluated(self, tiny_config, tmp_path):
         trainer = Trainer(tiny_config(), tmp_path)
@@ -485,3 +493,18 @@ class TestBestCheckpoint:
 
         with pytest.raises(ValueError, match=r"checkpoint.best='loss': expected one of"):
             CheckpointConfig(best="loss")
+
+    def test_throughput_needs_a_layout_and_any_metric_periodic_evaluations(self):
+        from agv_torchrl.config import CheckpointConfig, Config, EnvConfig, EvalConfig
+
+        with pytest.raises(ValueError, match=r"checkpoint.best='throughput' counts the tasks"):
+            Config(checkpoint=CheckpointConfig(best="throughput"))
+        with pytest.raises(ValueError, match=r"checkpoint.best='coverage' with eval.interval=0"):
+            Config(checkpoint=CheckpointConfig(best="coverage"), eval=EvalConfig(interval=0))
+        cfg = Config(
+            env=EnvConfig(
+                layout="warehouse_small", tasks="lifelong", n_obstacles=0, n_moving_obstacles=0
+            ),
+            checkpoint=CheckpointConfig(best="throughput"),
+        )
+        assert cfg.checkpoint.best == "throughput"
