@@ -1,5 +1,6 @@
 """agv-train from the command line: a run's files, errors, multirun, signals."""
 
+import csv
 import json
 import signal
 import subprocess
@@ -54,9 +55,12 @@ class TestCommandLine:
         config = (tmp_path / "run" / ".hydra" / "config.yaml").read_text()
         for line in ("critic: neighbours", "share_params: true", "teacher: planner"):
             assert line in config, line
-        rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
-        agreement = [r.split(",")[-1] for r in rows[1:]]
+        with (tmp_path / "run" / "metrics.csv").open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        agreement = [r["teacher_agreement"] for r in rows]
         assert any(0 <= float(a) <= 1 for a in agreement if a), agreement
+        # the final evaluation's throughput is logged beside its coverage
+        assert rows[-1]["eval_throughput"] and float(rows[-1]["eval_throughput"]) >= 0
 
     def test_validation_error_exits_nonzero_with_the_value(self, tmp_path):
         out = _run(["env.n_agents=0", f"hydra.run.dir={tmp_path}/bad"], cwd=tmp_path)

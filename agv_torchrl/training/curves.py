@@ -7,8 +7,29 @@ from pathlib import Path
 from agv_torchrl.training.run_dir import read_metrics
 
 
+def curve_panels(cols: dict[str, list[float]]) -> tuple[tuple[str, str], ...]:
+    """The ``(metric, title)`` of each panel of ``curves.png`` for the columns ``cols``.
+
+    Examples:
+        >>> curve_panels({"eval_throughput": [float("nan"), 0.2]})[2]
+        ('throughput', 'tasks per AGV per 100 steps')
+        >>> curve_panels({"eval_coverage": [0.9]})[2]
+        ('coverage', 'target coverage')
+    """
+    on_layout = any(v == v for v in cols.get("eval_throughput", []))
+    third = (
+        ("throughput", "tasks per AGV per 100 steps")
+        if on_layout
+        else ("coverage", "target coverage")
+    )
+    return (("reward", "episode reward"), ("collision_rate", "collisions per AGV-step"), third)
+
+
 def plot_training_curves(metrics_csv: str | Path, out_png: str | Path) -> Path:
     """Plots reward, collision rate and coverage over episodes (training and evaluation).
+
+    A run on a layout (its ``metrics.csv`` has ``eval_throughput`` values) gets
+    the evaluations' throughput in the third panel instead of the coverage.
 
     Examples:
         >>> import tempfile, os
@@ -25,11 +46,7 @@ def plot_training_curves(metrics_csv: str | Path, out_png: str | Path) -> Path:
 
     cols = read_metrics(metrics_csv)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    panels = (
-        ("reward", "episode reward"),
-        ("collision_rate", "collisions per AGV-step"),
-        ("coverage", "target coverage"),
-    )
+    panels = curve_panels(cols)
     for ax, (key, title) in zip(axes, panels, strict=True):
         if key in cols:
             ax.plot(cols["episode"], cols[key], lw=0.8, alpha=0.6, label="training")

@@ -66,6 +66,8 @@ METRIC_COLUMNS = (
     # with a teacher (algo.teacher): the share of replayed AGV-steps where the actor's
     # arg-max is the teacher's choice
     "teacher_agreement",
+    # on a layout: the periodic evaluation's tasks per AGV per 100 steps
+    "eval_throughput",
 )
 
 

@@ -573,6 +573,8 @@ class Trainer:
                         eval_coverage=ev["coverage"],
                         eval_collision_rate=ev["collision_rate"],
                     )
+                    if "throughput" in ev:
+                        row["eval_throughput"] = ev["throughput"]
                 self._log(row)
                 bar.update(cfg.train.num_envs)
                 bar.set_postfix(
