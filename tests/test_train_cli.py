@@ -45,13 +45,23 @@ class TestCommandLine:
 
     def test_the_warehouse_experiment_trains_end_to_end(self, tmp_path):
         # +experiment=warehouse: warehouse_8, the neighbour critic, a shared actor, the planner
-        # teaching; the budget made tiny on the command line
-        args = ["+experiment=warehouse", *TINY, "env.max_steps=20", f"hydra.run.dir={tmp_path}/run"]
+        # teaching, best.pt of the periodic evaluations' throughput; the budget made tiny on
+        # the command line (an evaluation every 4 episodes: two, and best.pt from one of them)
+        tiny = [a for a in TINY if not a.startswith("eval.interval=")]
+        args = [
+            "+experiment=warehouse",
+            *tiny,
+            "eval.interval=4",
+            "env.max_steps=20",
+            f"hydra.run.dir={tmp_path}/run",
+        ]
         out = _run(args, cwd=tmp_path)
         assert out.returncode == 0, out.stderr[-2000:]
         summary = json.loads((tmp_path / "run" / "eval.json").read_text())
         assert summary["episodes"] == 8 and 0 <= summary["stall_rate"] <= 1
         assert "throughput" in summary
+        assert (tmp_path / "run" / "checkpoints" / "best.pt").exists()
+        assert summary["checkpoint"].endswith("best.pt"), summary["checkpoint"]
         config = (tmp_path / "run" / ".hydra" / "config.yaml").read_text()
         for line in ("critic: neighbours", "share_params: true", "teacher: planner"):
             assert line in config, line
@@ -59,8 +69,9 @@ class TestCommandLine:
             rows = list(csv.DictReader(f))
         agreement = [r["teacher_agreement"] for r in rows]
         assert any(0 <= float(a) <= 1 for a in agreement if a), agreement
-        # the final evaluation's throughput is logged beside its coverage
-        assert rows[-1]["eval_throughput"] and float(rows[-1]["eval_throughput"]) >= 0
+        # both evaluations' throughput is logged beside their coverage
+        throughput = [float(r["eval_throughput"]) for r in rows if r["eval_throughput"]]
+        assert len(throughput) == 2 and min(throughput) >= 0, throughput
 
     def test_validation_error_exits_nonzero_with_the_value(self, tmp_path):
         out = _run(["env.n_agents=0", f"hydra.run.dir={tmp_path}/bad"], cwd=tmp_path)

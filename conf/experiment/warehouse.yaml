@@ -2,7 +2,7 @@
 # Learning fleets in the warehouse (docs/results.md#learning-fleets): the neighbour critic,
 # one actor network shared by all AGVs, the next waypoint of the shortest route in the
 # observation, the warehouse planner as the teacher, budgets that fit a 2-core machine
-# (warehouse_16 in under 30 minutes).
+# (warehouse_16 in under 30 minutes); deploy checkpoints/best.pt.
 #   agv-train +experiment=warehouse                                   # warehouse_8, seed 0
 #   agv-train -m +experiment=warehouse env=warehouse_8,warehouse_16 algo=maddpg_per,ddpg_per seed=1,2,3,4,5
 defaults:
@@ -22,7 +22,10 @@ train:
   # throughput (docs/results.md#learning-fleets)
   update_every: 25
 eval:
-  interval: 0
+  # an evaluation of 16 worlds every 32 episodes, and best.pt the checkpoint of the one with
+  # the highest throughput (ties: fewer collisions): a warehouse_16 seed whose last policy
+  # collapsed to turning on the spot (docs/results.md#learning-fleets)
+  interval: 32
   episodes: 16
   # 1000 AGV-episodes at 8 AGVs; agv-eval and benchmarks/warehouse_learning.py scale it to n
   final_episodes: 125
@@ -30,6 +33,7 @@ buffer:
   capacity: 200000
 checkpoint:
   interval: 0
+  best: throughput
 hydra:
   sweep:
     dir: multirun/warehouse/${now:%Y-%m-%d_%H-%M-%S}
