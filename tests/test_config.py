@@ -132,7 +132,8 @@ class TestRulesOfTheWorld:
         for preset, every in (("paper_single", 25), ("paper_dual", 100), ("paper_quad", 100)):
             assert to_config(_compose(f"+experiment={preset}")).train.update_every == every
         wh = to_config(_compose("+experiment=warehouse"))
-        assert (wh.train.update_every, wh.eval.interval, wh.checkpoint.best) == (25, 32, "throughput")
+        assert (wh.train.update_every, wh.eval.interval) == (25, 32)
+        assert wh.checkpoint.best == "throughput"
         assert to_config(_compose("checkpoint.best=coverage")).checkpoint.best == "coverage"
 
     def test_the_planner_teaches_only_on_a_layout(self):
