@@ -177,10 +177,24 @@ def report(args: argparse.Namespace) -> None:
             f"| {_fmt(row['stall_rate'], 3)} |"
         )
     if args.figure:
-        plot(groups, baselines, Path(args.figure))
+        shown = groups
+        if args.figure_setups is not None:
+            unknown = set(args.figure_setups) - {key[0] for key in groups}
+            if unknown:
+                raise SystemExit(f"--figure-setups: no results labelled {sorted(unknown)}")
+            shown = {key: rows for key, rows in groups.items() if key[0] in args.figure_setups}
+        names = {}
+        if args.figure_names is not None:
+            if args.figure_setups is None or len(args.figure_names) != len(args.figure_setups):
+                raise SystemExit(
+                    f"--figure-names: {len(args.figure_names)} names for "
+                    f"{len(args.figure_setups or [])} --figure-setups labels; give one per label"
+                )
+            names = dict(zip(args.figure_setups, args.figure_names, strict=True))
+        plot(shown, baselines, Path(args.figure), names)
 
 
-def plot(groups: dict, baselines: dict, path: Path) -> None:
+def plot(groups: dict, baselines: dict, path: Path, names: dict[str, str] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -198,7 +212,7 @@ def plot(groups: dict, baselines: dict, path: Path) -> None:
     for (label, trained, evaluated, policy), rows in groups.items():
         # each run on its own preset; single-seed screens (labels "screen: ...") stay in the table
         if trained == evaluated and not label.startswith("screen"):
-            name = policy if single else f"{label}: {policy}"
+            name = policy if single else f"{(names or {}).get(label, label)}: {policy}"
             for key, _ in panels:
                 mean, half = mean_ci([r[key] for r in rows])
                 curves[(name, key)].append((rows[0]["n_agents"], mean, half))
@@ -262,6 +276,18 @@ def main() -> None:
     rep.add_argument("--results", default=str(RESULTS))
     rep.add_argument("--baselines", default=str(BASELINES))
     rep.add_argument("--figure", default=None)
+    rep.add_argument(
+        "--figure-setups",
+        nargs="+",
+        default=None,
+        help="the labels whose runs the figure shows (default: every label but the screens')",
+    )
+    rep.add_argument(
+        "--figure-names",
+        nargs="+",
+        default=None,
+        help="the legend's short name of each --figure-setups label, in the same order",
+    )
     rep.set_defaults(func=report)
     args = parser.parse_args()
     args.func(args)
