@@ -20,6 +20,9 @@ Usage::
 
     python benchmarks/replay_sampler.py            # prints the markdown section
     python benchmarks/replay_sampler.py --write    # also writes benchmarks/RESULTS_replay.md
+    # the whole cycle of the numba rank sampler at several fold thresholds (the size of
+    # the recent set merged into the sorted array); --write keeps it as its own section
+    python benchmarks/replay_sampler.py --fold-thresholds 8000 16000 32000 64000 --write
 """
 
 from __future__ import annotations
@@ -298,6 +301,61 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
     return "\n".join(lines) + "\n"
 
 
+FOLD_TITLE = "## Fold threshold of the rank sampler"
+
+
+def run_fold_sweep(
+    capacity: int, batch: int, rounds: int, per_round: int, seed: int, thresholds: list[int]
+) -> str:
+    """The whole cycle (sampler level) of the numba rank sampler at each fold threshold,
+    beside TorchRL's ``PrioritizedSampler``, in interleaved rounds; the markdown section."""
+    if not HAVE_NUMBA:
+        raise SystemExit("--fold-thresholds measures the numba backend: pip install numba")
+    torch.set_num_threads(1)
+    storage = _filled_storage(capacity)
+    default = max(1024, int(16 * capacity**0.5))
+    ref = "PrioritizedSampler (TorchRL)"
+    factories = {
+        f"fold_threshold={t}" + (" (the default)" if t == default else ""): (
+            lambda t=t: RankPrioritizedSampler(
+                capacity, alpha=0.6, offset=0.442, beta=0.4, backend="numba", fold_threshold=t
+            )
+        )
+        for t in thresholds
+    }
+    factories[ref] = lambda: PrioritizedSampler(capacity, alpha=0.6, beta=0.4)
+    load_before = os.getloadavg()[0]
+    benches = [_SamplerBench(n, f(), storage, capacity, batch, seed) for n, f in factories.items()]
+    times = _measure(benches, "cycle", rounds, per_round, warmup=max(5, per_round // 5))
+    lines = [
+        FOLD_TITLE,
+        "",
+        f"Machine: {MACHINE} ({platform.machine()}, Python {platform.python_version()}, "
+        f"{_versions()}). Date: {time.strftime('%Y-%m-%d')}.",
+        "",
+        "Command: `python benchmarks/replay_sampler.py --fold-thresholds "
+        + " ".join(map(str, thresholds))
+        + f" --capacity {capacity} --batch {batch} --rounds {rounds} --per-round {per_round}"
+        + " --write`",
+        "",
+        f"The whole cycle (sample + update + mark_update + extend, sampler level) at "
+        f"capacity {capacity:,} and batch {batch}; the default threshold is "
+        f"`max(1024, 16 sqrt(capacity))` = {default}. A larger threshold folds less often "
+        "but searches and merges a larger recent set at every sample.",
+        "",
+        "| sampler | median (ms) | mean (ms) | median / TorchRL PER | mean / TorchRL PER |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, med, mean, rmed, rmean in _rows(times, ref):
+        lines.append(f"| {name} | {med:.3f} | {mean:.3f} | {rmed:.2f} | {rmean:.2f} |")
+    lines += [
+        "",
+        f"Load average (1 min) at the start and end: {load_before:.1f} and "
+        f"{os.getloadavg()[0]:.1f}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--capacity", type=int, default=1_000_000)
@@ -306,12 +364,35 @@ def main() -> None:
     parser.add_argument("--per-round", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--write", action="store_true", help=f"write {RESULTS.name}")
+    parser.add_argument(
+        "--fold-thresholds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="measure only the rank sampler's whole cycle at these fold thresholds",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.fold_thresholds is not None:
+        if min(args.fold_thresholds) < 1:
+            parser.error(f"--fold-thresholds must be >= 1, got {args.fold_thresholds}")
+        section = run_fold_sweep(
+            args.capacity, args.batch, args.rounds, args.per_round, args.seed, args.fold_thresholds
+        )
+        logger.info("\n%s", section)
+        if args.write:  # the section replaces its earlier version, the rest is kept
+            text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results: replay\n"
+            text = text.split("\n" + FOLD_TITLE + "\n")[0].rstrip("\n")
+            RESULTS.write_text(text + "\n\n" + section)
+            logger.info("wrote %s", RESULTS)
+        return
     section = run(args.capacity, args.batch, args.rounds, args.per_round, args.seed)
     logger.info("\n%s", section)
     if args.write:
-        RESULTS.write_text("# Benchmark results: replay\n\n" + section)
+        fold = ""
+        if RESULTS.exists() and "\n" + FOLD_TITLE + "\n" in RESULTS.read_text():
+            fold = "\n" + FOLD_TITLE + "\n" + RESULTS.read_text().split("\n" + FOLD_TITLE + "\n")[1]
+        RESULTS.write_text("# Benchmark results: replay\n\n" + section + fold)
         logger.info("wrote %s", RESULTS)
 
 
