@@ -22,9 +22,9 @@ train:
   # throughput (docs/results.md#learning-fleets)
   update_every: 25
 eval:
-  # an evaluation of 16 worlds every 32 episodes, and best.pt the checkpoint of the one with
-  # the highest throughput (ties: fewer collisions): a warehouse_16 seed whose last policy
-  # collapsed to turning on the spot (docs/results.md#learning-fleets)
+  # an evaluation of 16 worlds every 32 episodes; best.pt is the checkpoint of the one with
+  # the highest throughput (ties: fewer collisions), the guard against a late collapse (a
+  # warehouse_16 seed whose last policy only turned on the spot; docs/results.md#learning-fleets)
   interval: 32
   episodes: 16
   # 1000 AGV-episodes at 8 AGVs; agv-eval and benchmarks/warehouse_learning.py scale it to n
