@@ -47,6 +47,7 @@ from torchrl.data import (
 
 from agv_torchrl.data import RankPrioritizedSampler
 from agv_torchrl.data.rank import HAVE_NUMBA
+from agv_torchrl.data.rank.sampler import default_fold_threshold
 
 logger = logging.getLogger("benchmarks.replay_sampler")
 
@@ -313,7 +314,7 @@ def run_fold_sweep(
         raise SystemExit("--fold-thresholds measures the numba backend: pip install numba")
     torch.set_num_threads(1)
     storage = _filled_storage(capacity)
-    default = max(1024, int(16 * capacity**0.5))
+    default = default_fold_threshold(capacity)
     ref = "PrioritizedSampler (TorchRL)"
     factories = {
         f"fold_threshold={t}" + (" (the default)" if t == default else ""): (
@@ -356,6 +357,15 @@ def run_fold_sweep(
     return "\n".join(lines) + "\n"
 
 
+def _split_results() -> tuple[str, str]:
+    """The replay-sampler section and the fold-threshold section (with its reading) of
+    :data:`RESULTS`; empty strings for what it does not hold yet."""
+    text = RESULTS.read_text() if RESULTS.exists() else ""
+    text = text.removeprefix("# Benchmark results: replay\n\n")
+    main_part, sep, fold_part = text.partition(FOLD_TITLE + "\n")
+    return (main_part.rstrip("\n") + "\n" if main_part.strip() else ""), sep + fold_part
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--capacity", type=int, default=1_000_000)
@@ -379,20 +389,18 @@ def main() -> None:
         section = run_fold_sweep(
             args.capacity, args.batch, args.rounds, args.per_round, args.seed, args.fold_thresholds
         )
-        logger.info("\n%s", section)
-        if args.write:  # the section replaces its earlier version, the rest is kept
-            text = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results: replay\n"
-            text = text.split("\n" + FOLD_TITLE + "\n")[0].rstrip("\n")
-            RESULTS.write_text(text + "\n\n" + section)
-            logger.info("wrote %s", RESULTS)
-        return
-    section = run(args.capacity, args.batch, args.rounds, args.per_round, args.seed)
+    else:
+        section = run(args.capacity, args.batch, args.rounds, args.per_round, args.seed)
     logger.info("\n%s", section)
-    if args.write:
-        fold = ""
-        if RESULTS.exists() and "\n" + FOLD_TITLE + "\n" in RESULTS.read_text():
-            fold = "\n" + FOLD_TITLE + "\n" + RESULTS.read_text().split("\n" + FOLD_TITLE + "\n")[1]
-        RESULTS.write_text("# Benchmark results: replay\n\n" + section + fold)
+    if args.write:  # the section measured replaces its earlier version, the other is kept
+        main_part, fold_part = _split_results()
+        if args.fold_thresholds is not None:
+            fold_part = section
+        else:
+            main_part = section
+        RESULTS.write_text(
+            "# Benchmark results: replay\n\n" + main_part + ("\n" + fold_part if fold_part else "")
+        )
         logger.info("wrote %s", RESULTS)
 
 

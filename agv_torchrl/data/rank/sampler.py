@@ -49,6 +49,18 @@ _METADATA_FILE = "rank_sampler_metadata.json"
 _PRIORITY_FILE = "rank_sampler_priority.npy"
 
 
+def default_fold_threshold(max_capacity: int) -> int:
+    """The ``fold_threshold`` a sampler of ``max_capacity`` gets by default.
+
+    Examples:
+        >>> default_fold_threshold(1_000_000)
+        16000
+        >>> default_fold_threshold(100)
+        1024
+    """
+    return max(1024, int(16 * math.sqrt(max_capacity)))
+
+
 def _checked(name: str, value: float, *, at_most_one: bool = False) -> float:
     """``float(value)`` if it is finite and ``>= 0`` (and ``<= 1`` with ``at_most_one``)."""
     value = float(value)
@@ -210,7 +222,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         self._max_priority_within_buffer = False
         self._device = torch.device(device) if device is not None else None
         if fold_threshold is None:
-            fold_threshold = max(1024, int(16 * math.sqrt(max_capacity)))
+            fold_threshold = default_fold_threshold(max_capacity)
         fold_threshold = int(fold_threshold)
         if fold_threshold < 1:
             raise ValueError(f"fold_threshold must be >= 1, got fold_threshold={fold_threshold}")
