@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -188,7 +189,9 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         draw_ahead: partial resets (the worlds that end while others go on, as
             ``step_and_maybe_reset`` and TorchRL's collectors do them) take their
             new worlds from a batch of ``num_envs`` worlds drawn ahead, one draw
-            per ``num_envs`` ended worlds instead of one per step; ``False``
+            per ``num_envs`` ended worlds instead of one per step, and their
+            first observation is taken with that batch, so that a partial reset
+            observes no world (the same entries, bit for bit); ``False``
             draws each partial reset's worlds when it happens (the order of
             draws of earlier versions). A full reset always draws every world, so
             lockstep episodes (the trainer's) are the same either way; seeds
@@ -424,7 +427,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 device=device,
             )
         self.draw_ahead = bool(draw_ahead)
-        self._ahead: dict[str, torch.Tensor] | None = None  # worlds drawn ahead, see _take
+        # worlds drawn ahead, their first observation and its entries (see _take)
+        self._ahead: dict[str, torch.Tensor] | None = None
+        self._ahead_seen: dict[str, torch.Tensor] = {}
+        self._ahead_keys: set = set()
         self._ahead_used = 0
         if action_mask and continuous_actions:
             raise ValueError(
@@ -659,26 +665,64 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         ``step_and_maybe_reset`` calls), without its generic merge of the reset
         worlds into ``tensordict`` (a ``torch.where`` per entry): the worlds
         that are not done have not changed since their step, so the observation
-        of every world, taken now, is the merged one. Entries this env does not
-        write (the action, a policy's outputs) are zeroed in the worlds that
-        reset, as TorchRL's merge pads them (kept as they are when every world
-        resets).
+        of every world, taken now, is the merged one. With ``draw_ahead`` the
+        re-drawn worlds' first observation was taken when they were drawn, so
+        only their rows are written (:meth:`_write_drawn_observation`). Entries
+        this env does not write (the action, a policy's outputs) are zeroed in
+        the worlds that reset, as TorchRL's merge pads them (kept as they are
+        when every world resets).
         """
         done = tensordict.get("done", None)
         if done is None or tuple(done.shape) != (self.num_envs, 1):
             return super().maybe_reset(tensordict)
         if not bool(done.any()):
             return tensordict
-        every = bool(done.all())
-        self._respawn_where(done)
+        ended = done.reshape(self.num_envs)
+        if bool(ended.all()):
+            self._respawn(None, self.num_envs)
+            return tensordict.update(self._observe_now())
+        worlds = ended.nonzero().squeeze(-1)
+        start = self._respawn(worlds, worlds.numel())
+        if start is not None and self._write_drawn_observation(tensordict, worlds, start):
+            return tensordict
         fresh = self._observe_now()
-        if not every:
-            written, ended = set(fresh.keys(True, True)), done.reshape(self.num_envs)
-            for key in tensordict.keys(True, True):
-                if key not in written:
-                    value = tensordict.get(key)
-                    tensordict.set(key, value.masked_fill(expand_right(ended, value.shape), 0))
+        written = set(fresh.keys(True, True))
+        for key in tensordict.keys(True, True):
+            if key not in written:
+                value = tensordict.get(key)
+                tensordict.set(key, value.masked_fill(expand_right(ended, value.shape), 0))
         return tensordict.update(fresh)
+
+    def _write_drawn_observation(
+        self, tensordict: TensorDictBase, worlds: torch.Tensor, start: int
+    ) -> bool:
+        """Writes the first observation of the re-drawn ``worlds`` into ``tensordict``.
+
+        Their observation was taken when their batch was drawn ahead (rows
+        ``start:start + len(worlds)`` of it); the other worlds keep the
+        observation ``tensordict`` holds from their step, which is their
+        current one. The other entries (the infos, the obstacles, the flags)
+        come from the state as a step's do. Entries this env does not write
+        are zeroed in ``worlds``. ``False`` (nothing written) if
+        ``tensordict`` lacks one of the AGVs' observed entries: the caller
+        then observes every world.
+        """
+        rows, index = slice(start, start + worlds.numel()), (worlds,)
+        agents = tensordict.get("agents", None)
+        seen = {}
+        for key, drawn in self._ahead_seen.items():
+            current = None if agents is None else agents.get(key, None)
+            if current is None:
+                return False
+            seen[key] = current.index_put(index, drawn[rows])
+        terminated = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
+        fresh = self._assemble(seen, reward=None, terminated=terminated)
+        written = self._ahead_keys
+        for key, value in list(tensordict.items(True, True)):
+            if key not in written:
+                tensordict.set(key, value.index_fill(0, worlds, 0))
+        tensordict.update(fresh)
+        return True
 
     def _respawn_where(self, mask: torch.Tensor | None) -> None:
         """Re-draws the worlds where ``mask`` (``[B, 1]`` or ``[B]``) is true; all if ``None``."""
@@ -699,10 +743,18 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         terminated = torch.zeros(self.num_envs, 1, dtype=torch.bool, device=self.device)
         return self._observe(rel, dist, reward=None, terminated=terminated)
 
-    def _respawn(self, worlds: torch.Tensor | None, count: int) -> None:
-        """Re-draws the worlds ``worlds`` (a ``[count]`` index; ``None``: all of them)."""
+    def _respawn(self, worlds: torch.Tensor | None, count: int) -> int | None:
+        """Re-draws the worlds ``worlds`` (a ``[count]`` index; ``None``: all of them).
+
+        Returns the first row of the worlds drawn ahead that they took (see
+        :meth:`_take`), ``None`` if they were drawn now.
+        """
         w = self._world
-        drawn = self._draw(count) if worlds is None or not self.draw_ahead else self._take(count)
+        start = None
+        if worlds is None or not self.draw_ahead:
+            drawn = self._draw(count)
+        else:
+            drawn, start = self._take(count)
         for name, value in drawn.items():  # out of place: see World
             current = getattr(w, name)
             setattr(w, name, value if worlds is None else current.index_put((worlds,), value))
@@ -712,13 +764,37 @@ class AGVEnv(VmasCompatMixin, EnvBase):
                 torch.zeros_like(current) if worlds is None else current.index_fill(0, worlds, 0)
             )
             setattr(w, name, cleared)
+        return start
 
-    def _take(self, count: int) -> dict[str, torch.Tensor]:
-        """``count`` new worlds from the ones drawn ahead (a new batch when they run out)."""
-        if self._ahead is None or self._ahead_used + count > self._ahead["pos"].shape[0]:
-            self._ahead, self._ahead_used = self._draw(max(count, self.num_envs)), 0
+    def _take(self, count: int) -> tuple[dict[str, torch.Tensor], int]:
+        """``count`` new worlds from the ones drawn ahead (a new batch when they run out).
+
+        Returns their state (the drawn entries and their distance to the
+        target) and their first row in the batch drawn ahead, whose first
+        observation (``_ahead_seen``) was taken with it.
+        """
+        if self._ahead is None or self._ahead_used + count > self.num_envs:
+            self._draw_ahead()
         start, self._ahead_used = self._ahead_used, self._ahead_used + count
-        return {name: value[start : start + count] for name, value in self._ahead.items()}
+        taken = {name: value[start : start + count] for name, value in self._ahead.items()}
+        return taken, start
+
+    def _draw_ahead(self) -> None:
+        """Draws ``num_envs`` worlds ahead and takes their first observation, all at once."""
+        drawn = self._draw(self.num_envs)
+        live = self._world
+        cleared = {name: torch.zeros_like(getattr(live, name)) for name in self._cleared}
+        self._world = dataclasses.replace(live, **drawn, **cleared)
+        try:
+            first = self._observe_now()
+            drawn["distance"] = self._world.distance
+        finally:
+            self._world = live
+        self._ahead, self._ahead_used = drawn, 0
+        self._ahead_seen = {
+            key: value for key, value in first["agents"].items() if key not in ("info",)
+        }
+        self._ahead_keys = set(first.keys(True, True))
 
     def _draw(self, count: int) -> dict[str, torch.Tensor]:
         """Draws ``count`` worlds: the AGVs' poses and targets, the obstacles."""
@@ -1019,7 +1095,6 @@ class AGVEnv(VmasCompatMixin, EnvBase):
     ) -> TensorDictBase:
         w = self._world
         M, k = w.obstacles.shape[1], self.n_observed_obstacles
-        world_size, agent_size, obstacle_size = self._sizes
         unit = torch.polar(self._ones, w.heading)  # cos + i sin of the heading
         own = [w.pos, torch.view_as_real(unit), w.speed.unsqueeze(-1)]
         if self.kinematics == "bicycle":
@@ -1043,9 +1118,25 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             bodies = torch.cat((bodies, self._clearance(unit)), -1)
         if self.collision_response != "none":
             flags.append(w.stopped.unsqueeze(-1).to(parked.dtype))
-        observation = torch.cat((*own, bodies, *flags), -1)
         w.distance = dist[..., 0]
+        seen = {"observation": torch.cat((*own, bodies, *flags), -1)}
+        if self.floor is not None:
+            seen["neighbour_index"] = neighbour_index
+        if self.action_mask:
+            seen["action_mask"] = safe_action_mask_of(self)
+        return self._assemble(seen, reward=reward, terminated=terminated)
 
+    def _assemble(
+        self,
+        seen: dict[str, torch.Tensor],
+        *,
+        reward: torch.Tensor | None,
+        terminated: torch.Tensor,
+    ) -> TensorDictBase:
+        """The output tensordict: the AGVs' entries ``seen`` (observation, ...), the state, flags."""
+        w = self._world
+        world_size, agent_size, obstacle_size = self._sizes
+        parked = w.reached.unsqueeze(-1).to(w.pos.dtype)
         # the state tensors go out as they are (see World); the tensordicts are
         # assembled without re-validation, their shapes being fixed by construction
         new, dev = TensorDict._new_unsafe, self.device
@@ -1078,11 +1169,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             batch_size=agent_size,
             device=dev,
         )
-        agents = {"observation": observation, "info": info}
-        if self.floor is not None:
-            agents["neighbour_index"] = neighbour_index
-        if self.action_mask:
-            agents["action_mask"] = safe_action_mask_of(self)
+        agents = {**seen, "info": info}
         if reward is not None:
             agents["reward"] = reward.unsqueeze(-1)
         truncated = w.ep_steps[:, :1] >= self.max_steps

@@ -43,9 +43,25 @@ def _pairwise_min_distance(points: torch.Tensor) -> torch.Tensor:
     n = points.shape[-2]
     if n < 2:
         return torch.full(points.shape[:-2], math.inf, device=points.device)
+    if n == 2:  # the one pair: vector_norm gives cdist's bits (tested) at half its cost
+        return torch.linalg.vector_norm(points[..., 0, :] - points[..., 1, :], dim=-1)
     dist = torch.cdist(points, points)
     eye = torch.eye(n, dtype=torch.bool, device=points.device)
     return dist.masked_fill(eye, math.inf).amin(dim=(-1, -2))
+
+
+def _inside_first(inside: torch.Tensor) -> torch.Tensor:
+    """The stable order along dim 1 that puts the true entries of ``inside`` first.
+
+    The permutation ``(~inside).argsort(dim=1, stable=True)`` gives, from two
+    cumulative counts instead of a sort.
+    """
+    count = inside.shape[1]
+    rank_in = inside.cumsum(1) - 1  # rank among the inside candidates
+    rank_out = (~inside).cumsum(1) - 1 + inside.sum(1, keepdim=True)
+    dest = torch.where(inside, rank_in, rank_out)
+    source = torch.arange(count, device=inside.device).view(1, count, *[1] * (inside.dim() - 2))
+    return torch.empty_like(dest).scatter_(1, dest, source.expand_as(dest))
 
 
 def _first_true(valid: torch.Tensor, fallback_score: torch.Tensor) -> torch.Tensor:
@@ -100,11 +116,13 @@ def sample_agents(
 
     # each AGV's candidates with a target inside the arena first (a stable sort of
     # independent draws), so that the joint candidates are mostly inside
-    own_inside = (target.abs() <= inner).all(-1)  # [W, C, n]
-    order = (~own_inside).to(torch.int8).argsort(dim=1, stable=True)
-    start = start.gather(1, order.unsqueeze(-1).expand_as(start))
+    x_in, y_in = (target.abs() <= inner).unbind(-1)
+    own_inside = x_in & y_in  # [W, C, n]
+    order = _inside_first(own_inside)
+    # the x, y pairs move as one complex number: a gather without an expanded index
+    start = torch.view_as_real(torch.view_as_complex(start).gather(1, order))
     heading = heading.gather(1, order)
-    target = target.gather(1, order.unsqueeze(-1).expand_as(target))
+    target = torch.view_as_real(torch.view_as_complex(target.contiguous()).gather(1, order))
 
     inside = own_inside.gather(1, order).all(-1)
     separation = torch.minimum(_pairwise_min_distance(start), _pairwise_min_distance(target))

@@ -25,6 +25,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 from agv_torchrl.envs import INFO_KEYS, AGVEnv
 from agv_torchrl.envs.dynamics import paper_action_table, to_ego_frame
 from agv_torchrl.envs.metrics import episode_metrics
+from agv_torchrl.envs.scenario import _inside_first, _pairwise_min_distance
 
 A = 10  # rows of the paper's action table
 STRAIGHT, SPIN_RIGHT, SPIN_LEFT = 4, 2, 9  # (0.5, 0), (0, -1), (0, 1)
@@ -262,6 +263,13 @@ class TestPartialReset:
             {},
             {"collision_response": "stop", "action_mask": True},
             {"n_agents": 4, "kinematics": "bicycle", "collision_response": "terminate"},
+            {  # a layout: rays, neighbours and their indices; an obstacle; single tasks
+                "layout": "warehouse_small",
+                "n_obstacles": 1,
+                "n_moving_obstacles": 0,
+                "tasks": "single",
+                "collision_response": "terminate",
+            },
         ],
     )
     def test_maybe_reset_is_torchrls_merge_entry_for_entry(self, variant):
@@ -281,6 +289,25 @@ class TestPartialReset:
             for key in td_generic.keys(True, True):
                 assert torch.equal(td_own[key], td_generic[key]), key
         assert partial >= 5 and resets > 32  # the partial path was taken, several times
+
+    def test_a_partial_reset_without_the_observation_in_its_input_observes_every_world(self):
+        # the first observations drawn ahead need the step's observation to merge into;
+        # without it (a tensordict a user pruned) the env observes every world instead
+        env = AGVEnv(num_envs=32, seed=3)
+        td = env.reset()
+        for a in random_actions(env, 60, seed=1):
+            td = env._step_mdp(env.step(td.set(("agents", "action"), a)))
+            if td["done"].any() and not td["done"].all():
+                break
+        else:
+            pytest.fail("no partial reset in 60 steps")
+        ended = td["done"].squeeze(-1)
+        out = env.maybe_reset(td.exclude(("agents", "observation")))
+        fresh = env._observe_now()
+        assert torch.equal(out["agents", "observation"], fresh["agents", "observation"])
+        assert torch.equal(out["agents", "info", "target"], env._world.target)
+        assert out["agents", "action"][ended].eq(0).all()
+        assert not out["done"].any()
 
     def test_step_and_maybe_reset_redraws_only_the_worlds_that_ended(self):
         env = AGVEnv(num_envs=64, n_agents=2, seed=5)
@@ -543,6 +570,20 @@ class TestScenario:
             start_gap = torch.cdist(info["position"], info["position"])
             start_gap = start_gap + torch.eye(n_agents) * 10
             assert bool((start_gap.amin((-1, -2)) >= 0.2 - 1e-5).all())
+
+    def test_the_fast_spawn_helpers_give_the_bits_of_the_sort_and_of_cdist(self):
+        # the spawn's stable partition and its one-pair distance replace a sort and
+        # cdist; the worlds a seed draws depend on both, bit for bit
+        gen = torch.Generator().manual_seed(0)
+        for shape in ((64, 32, 2), (5, 7, 3), (3, 1, 4), (2, 9, 1)):
+            inside = torch.rand(shape, generator=gen) < 0.6
+            expected = (~inside).to(torch.int8).argsort(dim=1, stable=True)
+            assert torch.equal(_inside_first(inside), expected)
+        for scale in (0.1, 1.0, 7.0):
+            pairs = (torch.rand(4096, 8, 2, 2, generator=gen) * 2 - 1) * scale
+            eye = torch.eye(2, dtype=torch.bool)
+            cdist = torch.cdist(pairs, pairs).masked_fill(eye, math.inf).amin(dim=(-1, -2))
+            assert torch.equal(_pairwise_min_distance(pairs), cdist)
 
 
 # --------------------------------------------------------------- validation
