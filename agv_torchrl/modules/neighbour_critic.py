@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
@@ -118,7 +119,69 @@ class NeighbourCritic(TensorDictModuleBase):
         index: torch.Tensor,
         neighbour_action: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``[*B, n, 1]`` values; ``neighbour_action`` (default ``action``) values the neighbours."""
+        """``[*B, n, 1]`` values; ``neighbour_action`` (default ``action``) values the neighbours.
+
+        The formulas of the module, with the linear maps moved to where they
+        touch ``n`` rows instead of ``n k`` (the same function and parameters as
+        :meth:`values_direct`, up to float rounding):
+
+        * ``psi``'s first layer on ``(r_ij, e_j)`` is ``A r_ij + B e_j + c``:
+          ``B e_j`` is computed once per AGV and picked for each pair;
+        * ``W_q e_i . (W_k m_ij + b_k) = (W_k^T W_q e_i) . m_ij + W_q e_i . b_k``;
+        * ``sum_j w_ij (W_v m_ij + b_v) = W_v (sum_j w_ij m_ij) + b_v sum_j w_ij``.
+        """
+        own, others, blocks, present = self._embed(observation, action, neighbour_action)
+        n, h = own.shape[-2], own.shape[-1]
+        first, activation, last = self.psi[0], self.psi[1], self.psi[2]
+        f = self.features
+        # B e_j of every AGV, then each AGV's k neighbours' rows of it
+        theirs = F.linear(others, first.weight[:, f:]).reshape(-1, h)
+        batch = index.shape[:-2]
+        offset = torch.arange(0, theirs.shape[0], n, device=index.device).view(*batch, 1, 1)
+        picked = theirs.index_select(0, (index + offset).reshape(-1))
+        picked = picked.view(*batch, n, self.k, h)
+        hidden = activation(F.linear(blocks, first.weight[:, :f], first.bias) + picked)
+        message = last(hidden)  # m_ij [*B, n, k, H]
+        query = self.query(own)
+        score = (message * (query @ self.key.weight).unsqueeze(-2)).sum(-1)
+        score = (score + (query * self.key.bias).sum(-1, keepdim=True)) * self.scale
+        weight = self._weights(score, present)
+        mixed = (weight.unsqueeze(-1) * message).sum(-2)
+        context = (
+            F.linear(mixed, self.value.weight) + weight.sum(-1, keepdim=True) * self.value.bias
+        )
+        return self.rho(torch.cat((own, context), -1))
+
+    def values_direct(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        index: torch.Tensor,
+        neighbour_action: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """:meth:`values` term by term as the module's formulas read (each message through every map).
+
+        Slower (every linear map runs on the ``n k`` messages); the reference
+        :meth:`values` is tested and benchmarked against.
+        """
+        own, others, blocks, present = self._embed(observation, action, neighbour_action)
+        batch = index.shape[:-2]
+        n, h = own.shape[-2], own.shape[-1]
+        flat = index.reshape(*batch, n * self.k, 1).expand(*batch, n * self.k, h)
+        e_j = others.gather(-2, flat).view(*batch, n, self.k, h)
+        message = self.psi(torch.cat((blocks, e_j), -1))  # [*B, n, k, H]
+        score = (self.query(own).unsqueeze(-2) * self.key(message)).sum(-1) * self.scale
+        weight = self._weights(score, present)
+        context = (weight.unsqueeze(-1) * self.value(message)).sum(-2)
+        return self.rho(torch.cat((own, context), -1))
+
+    def _embed(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        neighbour_action: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``e_i`` and the embeddings the neighbours are valued with, the blocks ``r_ij``, ``p_ij``."""
         action = action.to(observation.dtype)
         own = self.phi(torch.cat((observation, action), -1))  # [*B, n, H]
         if neighbour_action is None and self.centralised:
@@ -128,17 +191,12 @@ class NeighbourCritic(TensorDictModuleBase):
             others = self.phi(torch.cat((observation, theirs.to(observation.dtype)), -1))
         blocks = observation[..., self.neighbours].unflatten(-1, (self.k, self.features))
         present = blocks[..., -1] > 0.5  # [*B, n, k]
-        # e_j of each neighbour: gather along the AGV dimension
-        batch = index.shape[:-2]
-        n, h = own.shape[-2], own.shape[-1]
-        flat = index.reshape(*batch, n * self.k, 1).expand(*batch, n * self.k, h)
-        e_j = others.gather(-2, flat).view(*batch, n, self.k, h)
-        message = self.psi(torch.cat((blocks, e_j), -1))  # [*B, n, k, H]
-        score = (self.query(own).unsqueeze(-2) * self.key(message)).sum(-1) * self.scale
+        return own, others, blocks, present
+
+    @staticmethod
+    def _weights(score: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
         # out-of-range neighbours get no weight (and none in range: all weights zero)
-        weight = torch.softmax(score.masked_fill(~present, -1.0e9), -1) * present
-        context = (weight.unsqueeze(-1) * self.value(message)).sum(-2)
-        return self.rho(torch.cat((own, context), -1))
+        return torch.softmax(score.masked_fill(~present, -1.0e9), -1) * present
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         value = self.values(

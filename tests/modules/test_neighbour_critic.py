@@ -87,6 +87,34 @@ class TestNeighbourCritic:
         scrambled["agents", "neighbour_index"] = torch.zeros_like(td["agents", "neighbour_index"])
         torch.testing.assert_close(critic(scrambled)["agents", "state_action_value"], values)
 
+    @pytest.mark.parametrize("centralised", [True, False])
+    @pytest.mark.parametrize("sensor_range", [0.6, 3.0])  # some neighbours out of range; all in
+    def test_the_fast_values_are_the_formulas_term_by_term(self, centralised, sensor_range):
+        # values() moves the linear maps off the n k messages; same function, same gradients
+        env, td = world(16, num_envs=6, sensor_range=sensor_range, seed=3)
+        critic = critic_of(env, centralised=centralised, seed=2)
+        obs, action = td["agents", "observation"], td["agents", "action"]
+        index = td["agents", "neighbour_index"]
+        present = obs[..., env.observation_layout()["neighbours"]].unflatten(-1, (-1, 7))[..., -1]
+        assert present.any() and (sensor_range > 1 or not present.all())
+        theirs = torch.roll(action, 1, 1)
+        # a [2, 3] batch of worlds too: the picked rows must follow every batch dimension
+        cases = [(obs, action, index, None), (obs, action, index, theirs)]
+        cases.append(tuple(x.unflatten(0, (2, 3)) for x in (obs, action, index)) + (None,))
+        for inputs in cases:
+            fast, direct = [], []
+            for method, out in ((critic.values, fast), (critic.values_direct, direct)):
+                critic.zero_grad()
+                leaves = [x.clone().requires_grad_(x.is_floating_point()) for x in inputs[:2]]
+                value = method(*leaves, *inputs[2:])
+                (value * torch.linspace(-1, 1, value.numel()).view_as(value)).sum().backward()
+                out += [value.detach(), leaves[0].grad]
+                out += [
+                    p.grad.clone() for name, p in critic.named_parameters() if name != "key.bias"
+                ]
+            for a, b in zip(fast, direct, strict=True):
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
     def test_bad_blocks_are_refused(self):
         with pytest.raises(ValueError, match="whole blocks of 7 features"):
             NeighbourCritic(observation_dim=10, action_dim=10, neighbours=slice(0, 5), features=7)
