@@ -116,6 +116,10 @@ class Routes:
         self._dr = torch.tensor([dr for dr, _ in steps], device=dev)
         self._dc = torch.tensor([dc for _, dc in steps], device=dev)
         self._sight = torch.tensor([0.25, 0.5, 0.75, 1.0], device=dev)
+        #: ``[G * rows * cols, horizon]`` the next ``horizon`` cells down each goal's field
+        #: from each cell (steepest descent, see :meth:`waypoints`), worked out once
+        self.paths = self._descent_paths()
+        self._centres: dict[torch.dtype, torch.Tensor] = {}  # [rows * cols, 2] per dtype
 
     @staticmethod
     def _lane_costs(floor: Floor, centres: torch.Tensor, penalty: float) -> torch.Tensor:
@@ -134,6 +138,46 @@ class Routes:
             ).unbind(-1)
             cost.append(1.0 + penalty * (left < right - 0.02).float())
         return torch.stack(cost)
+
+    def _descent_paths(self) -> torch.Tensor:
+        """``[G * rows * cols, horizon]`` (int32): each cell's next ``horizon`` cells to each goal.
+
+        A step goes to the neighbouring cell (or the cell itself: the nine of
+        ``_dr, _dc`` in order) of the smallest distance to the goal, the first
+        of equal ones; from a free cell only free cells, from a blocked one the
+        way out.
+        """
+        rows, cols, dev = self.rows, self.cols, self.fields.device
+        row = torch.arange(rows, device=dev).repeat_interleave(cols).unsqueeze(-1)  # [C, 1]
+        col = torch.arange(cols, device=dev).repeat(rows).unsqueeze(-1)
+        rr = (row + self._dr).clamp(0, rows - 1)
+        cc = (col + self._dc).clamp(0, cols - 1)
+        around = rr * cols + cc  # [C, 9]
+        into = self.blocked[around] & ~self.blocked.unsqueeze(-1)
+        fields = self.fields.view(self.fields.shape[0], -1)  # [G, C]
+        value = fields[:, around].masked_fill(into, math.inf)  # [G, C, 9]
+        step = around.gather(-1, value.argmin(-1).T).T  # [G, C]: the next cell
+        step = step + torch.arange(len(fields), device=dev).unsqueeze(-1) * (rows * cols)
+        step = step.reshape(-1)  # flat [G * C], into the same flat index
+        path = [step]
+        for _ in range(self.horizon - 1):
+            path.append(step[path[-1]])
+        cells = torch.stack(path, -1) % (rows * cols)  # the cell within its goal's field
+        return cells.to(torch.int32)
+
+    def _centres_of(self, dtype: torch.dtype) -> torch.Tensor:
+        """``[rows * cols, 2]`` the cells' centres in ``dtype`` (computed as the walk did)."""
+        if dtype not in self._centres:
+            cell = torch.arange(self.rows * self.cols, device=self.fields.device)
+            row, col = cell // self.cols, cell % self.cols
+            self._centres[dtype] = torch.stack(
+                (
+                    self.origin[0] + (col.to(dtype) + 0.5) * self.cell,
+                    self.origin[1] - (row.to(dtype) + 0.5) * self.cell,
+                ),
+                -1,
+            )
+        return self._centres[dtype]
 
     def goal_of(self, target: torch.Tensor) -> torch.Tensor:
         """``[...]`` the index of the goal slot nearest each target ``[..., 2]``."""
@@ -155,30 +199,11 @@ class Routes:
         row = ((self.origin[1] - points[..., 1]) / self.cell).floor().long()
         col = col.clamp(0, self.cols - 1)  # a point off the grid starts from the edge cell
         row = row.clamp(0, self.rows - 1)
-        flat = self.fields.view(-1)
         base = goal * (self.rows * self.cols)
-        target = self.goal_slots[goal]
-        path = []
-        for _ in range(self.horizon):
-            rr = (row.unsqueeze(-1) + self._dr).clamp(0, self.rows - 1)
-            cc = (col.unsqueeze(-1) + self._dc).clamp(0, self.cols - 1)
-            # steepest descent: the neighbour of the smallest distance (the cell itself at the goal)
-            # from a free cell only free cells; from a blocked one, the way out
-            cell = rr * self.cols + cc
-            into = self.blocked[cell] & ~self.blocked[row * self.cols + col].unsqueeze(-1)
-            value = flat[base.unsqueeze(-1) + cell].masked_fill(into, math.inf)
-            best = value.argmin(-1, keepdim=True)
-            row, col = rr.gather(-1, best).squeeze(-1), cc.gather(-1, best).squeeze(-1)
-            centre = torch.stack(
-                (
-                    self.origin[0] + (col.to(points.dtype) + 0.5) * self.cell,
-                    self.origin[1] - (row.to(points.dtype) + 0.5) * self.cell,
-                ),
-                -1,
-            )
-            at_goal = (flat[base + row * self.cols + col] <= 0).unsqueeze(-1)
-            path.append(torch.where(at_goal, target, centre))
-        path = torch.stack(path, -2)  # [..., H, 2]
+        cells = self.paths[base + row * self.cols + col].long()  # [..., H]
+        centre = self._centres_of(points.dtype)[cells]  # [..., H, 2]
+        at_goal = (self.fields.view(-1)[base.unsqueeze(-1) + cells] <= 0).unsqueeze(-1)
+        path = torch.where(at_goal, self.goal_slots[goal].unsqueeze(-2), centre)  # [..., H, 2]
         along = self._sight.view(-1, *([1] * path.dim()))  # [S, 1, ..., 1]
         samples = points.unsqueeze(-2) + along * (path - points.unsqueeze(-2))  # [S, ..., H, 2]
         clear = self.floor.static_gap(samples) > self.sight_clearance  # [S, ..., H]

@@ -39,6 +39,29 @@ class TestRoutes:
         # three cells of 0.1 m, diagonally at most, plus the start's offset in its cell
         assert step.max() <= 3 * 0.1 * 2**0.5 + 0.1 * 2**0.5 / 2 + 1e-6
 
+    @pytest.mark.parametrize("layout", ["warehouse_small", "warehouse_large"])
+    def test_the_path_table_is_the_descent_one_cell_at_a_time(self, layout):
+        # Routes.paths is worked out once; each row must be the walk down the field
+        routes = Routes(warehouse(layout, num_envs=1).floor, inflation=0.14, horizon=5)
+        rows, cols = routes.rows, routes.cols
+        field = routes.fields.view(len(routes.fields), -1)
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(300):
+            goal = int(torch.randint(0, len(field), (), generator=gen))
+            cell = int(torch.randint(0, rows * cols, (), generator=gen))
+            walk, here = [], cell
+            for _ in range(routes.horizon):
+                r, c = divmod(here, cols)
+                best = None
+                for dr, dc in zip(routes._dr.tolist(), routes._dc.tolist(), strict=True):
+                    nxt = min(max(r + dr, 0), rows - 1) * cols + min(max(c + dc, 0), cols - 1)
+                    if routes.blocked[nxt] and not routes.blocked[here]:
+                        continue  # from a free cell only free cells
+                    if best is None or field[goal, nxt] < field[goal, best]:
+                        best = nxt  # the first of the smallest
+                walk.append(here := best)
+            assert routes.paths[goal * rows * cols + cell].tolist() == walk
+
     @pytest.mark.parametrize(
         "kwargs, match",
         [
