@@ -94,6 +94,8 @@ class Floor:
             index = torch.zeros(len(centres), 1, dtype=torch.int64, device=host)
         self.rectangles = padded.to(device)  # [R + 1, 4], the dummy last
         self.near = index.to(device)  # [cells, width]
+        # the near rectangles of each cell themselves: one lookup per query
+        self._near_rectangles = self.rectangles[self.near]  # [cells, width, 4]
 
         # spawn slots and station slots
         if not (x1 - x0 > 2 * clearance and y1 - y0 > 2 * clearance):
@@ -143,7 +145,7 @@ class Floor:
         # a point off the floor (an AGV that drove through a wall) looks up the nearest cell
         col = cell[..., 0].clamp(0, self.cols - 1)
         row = cell[..., 1].clamp(0, self.rows - 1)
-        return self.rectangles[self.near[row * self.cols + col]]
+        return self._near_rectangles[row * self.cols + col]
 
     def wall_gap(self, points: torch.Tensor) -> torch.Tensor:
         """Distance ``[...]`` from each point to the nearest floor edge (negative outside)."""
