@@ -791,9 +791,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         finally:
             self._world = live
         self._ahead, self._ahead_used = drawn, 0
-        self._ahead_seen = {
-            key: value for key, value in first["agents"].items() if key not in ("info",)
-        }
+        self._ahead_seen = {key: value for key, value in first["agents"].items() if key != "info"}
         self._ahead_keys = set(first.keys(True, True))
 
     def _draw(self, count: int) -> dict[str, torch.Tensor]:
