@@ -87,7 +87,7 @@ class TestRankOrder:
 
     @NEEDS_NUMBA
     def test_prepare_is_the_checks_and_keys_of_in_one_pass(self):
-        # valid updates: the reference's slots and keys, the current entries sorted;
+        # valid updates: the reference's slots and keys, the largest value, finiteness;
         # a faulty one (which the sampler's checks then name): None; no state changes
         order = NumbaRankOrder(50, 10)
         random_updates(order, np.random.default_rng(9), 6)
@@ -106,8 +106,7 @@ class TestRankOrder:
             slots, new_keys, vmax, finite = order.keys_of(idx[keep], value[keep], 1e-8)
             np.testing.assert_array_equal(got[0], slots)
             np.testing.assert_array_equal(got[1], new_keys)
-            np.testing.assert_array_equal(got[2], np.sort(order.slot[slots]))
-            assert (got[3], got[4]) == (vmax, finite)
+            assert (got[2], got[3]) == (vmax, finite)
         good = np.array([0, 3]), np.array([0.5, 1.0])
         assert order.prepare(*good, 1e-8, filled) is not None
         faults = [
@@ -126,6 +125,36 @@ class TestRankOrder:
         assert partial.prepare(np.array([0, 9]), good[1], 1e-8, 10) is not None
         assert partial.prepare(np.array([0, 20]), good[1], 1e-8, 10) is None
         assert partial.prepare(np.array([0, 20]), good[1], 1e-8, -1) is not None
+
+    @pytest.mark.parametrize("cls", ORDERS)
+    def test_combined_updates_leave_the_order_of_the_two_in_turn(self, cls):
+        # set_keys(*combine(a, b)) == set_keys(a); set_keys(b): the same slot
+        # table and ranks, overlapping slots taking b's key, folds included
+        rng = np.random.default_rng(13)
+        combined, in_turn = cls(300, 40), cls(300, 40)
+        for step in range(30):
+            batches = []
+            for _ in range(2):
+                idx = rng.integers(0, 300, int(rng.integers(1, 60)))
+                if step % 3 == 0 and batches:  # the second batch overwrites some of the first
+                    idx = np.concatenate((idx, batches[0][0][: len(batches[0][0]) // 2]))
+                slots, new_keys, _, _ = combined.keys_of(idx, rng.random(len(idx)), 1e-8)
+                batches.append((slots, new_keys))
+            (a, ka), (b, kb) = batches
+            assert len(np.intersect1d(a, b)) or step % 3
+            slots, new_keys = combined.combine(a, ka, b, kb)
+            assert (np.diff(slots) > 0).all()
+            combined.set_keys(slots, new_keys)
+            in_turn.set_keys(a, ka)
+            in_turn.set_keys(b, kb)
+            np.testing.assert_array_equal(
+                combined.slot & keys.KEY_MASK, in_turn.slot & keys.KEY_MASK
+            )
+            assert combined.n == in_turn.n
+            ranks = np.arange(1, combined.n + 1)
+            np.testing.assert_array_equal(
+                combined.keys_at_ranks(ranks)[0], in_turn.keys_at_ranks(ranks)[0]
+            )
 
     @pytest.mark.parametrize("cls", ORDERS)
     def test_fold_and_pickle_keep_the_order(self, cls):

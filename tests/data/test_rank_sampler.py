@@ -85,8 +85,14 @@ class TestRankLaw:
     @pytest.mark.parametrize("n", [7, 65_536, 150_000])
     def test_draw_is_the_exact_inverse_cdf(self, cls, alpha, n):
         law = cls(alpha, 150_000)
-        v = np.random.default_rng(0).random(4000)
+        rng = np.random.default_rng(0)
+        v = rng.random(4000)
         v[:3] = [0.0, 0.5, 1 - 1e-16]
+        # targets on and next to C(k) and C(k - 1), where the checks decide the rank
+        k = rng.integers(1, n + 1, 200)
+        edges = np.concatenate((law.cdf(k), law.cdf(k - 1))) / law.total(n)
+        v = np.concatenate((v, edges, np.nextafter(edges, 0.0), np.nextafter(edges, 1.0)))
+        v = np.clip(v, 0.0, 1 - 1e-16)
         v.sort()
         # the rank component alone (offset 0): the draws through the batch path
         k, _ = law.sample_batch(np.ones_like(v), v, n, 0.0, 0.0)
@@ -569,6 +575,52 @@ class TestRankPrioritizedSampler:
                 index, weight = draw(sampler, generator())
                 assert torch.equal(index, ref_index), name
                 assert torch.equal(weight, ref_weight), name
+
+    def test_a_held_update_samples_as_if_applied_at_once(self, tmp_path):
+        # update_priority is held back and applied with the writer's next
+        # update; every sample, priority read, state and pickle sees it as if
+        # it had been applied at once (an eager twin flushes after every call)
+        n = 400
+        rng = np.random.default_rng(14)
+        held, eager = (make_sampler(n, fold_threshold=120) for _ in range(2))
+        storage = filled_storage(n)
+        for s in (held, eager):
+            s.update_priority(torch.arange(n), torch.full((n,), 0.5))
+            s._flush()
+        cursor = 0
+        for step in range(25):
+            index = [s.sample(storage, 64)[0] for s in (held, eager)]
+            assert torch.equal(index[0], index[1]), step
+            values = torch.from_numpy(rng.random(64) * 3)
+            for s in (held, eager):
+                s.update_priority(index[0], values)
+                eager._flush()
+            if step % 5 == 4:
+                # a read between the update and the write
+                torch.testing.assert_close(held.priorities(), eager.priorities(), rtol=0, atol=0)
+            # the writer overwrites the next slots (some of them just sampled)
+            written = torch.arange(cursor, cursor + 48) % n
+            cursor = (cursor + 48) % n
+            for s in (held, eager):
+                s.mark_update(written, storage=storage)
+                s.extend(written)
+                eager._flush()
+            # held back: the writer's update after a read, else nothing (applied with the update)
+            assert (held._pending is None) == (step % 5 != 4)
+            assert held.size == eager.size
+        held.update_priority(torch.arange(10), torch.full((10,), 9.0))
+        assert held._pending is not None
+        state = held.state_dict()  # reading the priorities applies it
+        assert held._pending is None and float(state["priority"][:10].min()) >= 9.0
+        held.update_priority(torch.arange(10, 20), torch.full((10,), 8.0))
+        twin = pickle.loads(pickle.dumps(held))
+        assert twin._pending is None
+        assert torch.equal(twin.probabilities(), held.probabilities())
+        # a bad update after a held one leaves the held one (and the state) intact
+        held.update_priority(torch.arange(3), torch.full((3,), 7.0))
+        with pytest.raises(ValueError, match="NaN"):
+            held.update_priority(torch.arange(2), torch.tensor([1.0, float("nan")]))
+        assert float(held.priorities()[:3].min()) >= 7.0
 
     @NEEDS_NUMBA
     def test_backends_build_the_same_structure(self):

@@ -192,7 +192,8 @@ if _numba is not None:
         nl, j, n_miss = len(last_keys), 0, 0
         for i in range(n_sorted):
             x = cur[e + i]
-            j = _nb_gallop(last_keys, j, nl, x)
+            while j < nl and last_keys[j] < x:
+                j += 1
             if j < nl and last_keys[j] == x:
                 pos[i] = last_pos[j]
             else:
@@ -219,11 +220,10 @@ if _numba is not None:
         a, o = 0, 0
         for b in range(n_sorted):
             p = pos[b]
-            end = _nb_gallop(stale, a, nd, p)
-            for q in range(a, end):
-                new_stale[o + q - a] = stale[q]
-            o += end - a
-            a = end
+            while a < nd and stale[a] < p:
+                new_stale[o] = stale[a]
+                o += 1
+                a += 1
             valid_above[b] = p - a
             new_stale[o] = p
             o += 1
@@ -236,7 +236,8 @@ if _numba is not None:
         new_above = np.empty(k, np.int32)
         d = 0
         for i in range(k):
-            d = _nb_gallop(new_stale, d, nd, ins[i])
+            while d < nd and new_stale[d] < ins[i]:
+                d += 1
             new_above[i] = ins[i] - d
         # recent set: drop the updated recent keys (cur[:n_recent], flag cleared,
         # in key order), merge the new ones in; an old recent entry loses one
@@ -249,15 +250,14 @@ if _numba is not None:
             xn = new_keys[b] if b < k else _NB_KEY_MASK
             xd = (cur[r] & _NB_KEY_MASK) if r < n_recent else _NB_KEY_MASK
             x = min(xn, xd)
-            end = _nb_gallop(recent, a, m, x)
-            for q in range(a, end):
-                av = above[q]
+            while a < m and recent[a] < x:
+                av = above[a]
                 while c < n_sorted and valid_above[c] < av:
                     c += 1
-                out_recent[o] = recent[q]
+                out_recent[o] = recent[a]
                 out_above[o] = av - c
                 o += 1
-            a = end
+                a += 1
             if x == _NB_KEY_MASK:
                 break
             if xd < xn:
@@ -269,6 +269,27 @@ if _numba is not None:
                 o += 1
                 b += 1
         return new_stale, out_recent, out_above, added
+
+    @_njit
+    def _nb_combine(idx, keys, later_idx, later_keys):  # pragma: no cover - compiled
+        """``RankOrder.combine``: merges two sorted unique slot arrays, the later key winning."""
+        na, nb = len(idx), len(later_idx)
+        out_idx = np.empty(na + nb, np.int64)
+        out_keys = np.empty(na + nb, np.int64)
+        a, b, o = 0, 0, 0
+        while a < na or b < nb:
+            if b >= nb or (a < na and idx[a] < later_idx[b]):
+                out_idx[o] = idx[a]
+                out_keys[o] = keys[a]
+                a += 1
+            else:
+                if a < na and idx[a] == later_idx[b]:
+                    a += 1  # overwritten by the later update
+                out_idx[o] = later_idx[b]
+                out_keys[o] = later_keys[b]
+                b += 1
+            o += 1
+        return out_idx[:o], out_keys[:o]
 
     @_njit
     def _nb_pack(stored, slots):  # pragma: no cover - compiled
@@ -314,8 +335,8 @@ if _numba is not None:
         indices (-1: no write). Returns ``ok`` (every index in range and, with
         ``filled >= 0``, holding an entry of a storage of ``filled``; every
         value finite and non-negative), the unique slots (sorted; the last
-        value of a slot wins), their keys, their current ``slot`` entries, the
-        largest kept value and whether every ``value + eps`` fits in float32.
+        value of a slot wins), their keys, the largest kept value and whether
+        every ``value + eps`` fits in float32.
         """
         n, cap = len(comp), len(slot)
         slots = np.empty(n, np.int64)
@@ -338,18 +359,18 @@ if _numba is not None:
             stored[u] = np.float32(v + eps) + np.float32(0.0)  # -0.0 becomes +0.0
             u += 1
         if not ok:
-            return ok, slots[:0], slots[:0], slots[:0], vmax, True
-        # the gathers from the large per-slot table in a loop of their own (their
-        # cache misses overlap)
-        cur = np.empty(u, np.int64)
-        for i in range(u):
-            cur[i] = slot[slots[i]]
+            return ok, slots[:0], slots[:0], vmax, True
         if filled >= 0:
+            # the gathers from the large per-slot table in a loop of their own
+            # (their cache misses overlap)
+            cur = np.empty(u, np.int64)
+            for i in range(u):
+                cur[i] = slot[slots[i]]
             for i in range(u):
                 if cur[i] == -1 and slots[i] >= filled:
-                    return False, slots[:0], slots[:0], slots[:0], vmax, True
+                    return False, slots[:0], slots[:0], vmax, True
         keys, finite = _nb_pack(stored[:u], slots[:u])
-        return ok, slots[:u], keys, cur, vmax, finite
+        return ok, slots[:u], keys, vmax, finite
 
     @_njit
     def _nb_fold(sorted_, stale, recent, above, out, slot):  # pragma: no cover - compiled
@@ -392,9 +413,12 @@ if _numba is not None:
 
     @_njit
     def _nb_cdf(k, table, k0, const, alpha, b):  # pragma: no cover - compiled
-        """``_RankLaw.cdf`` of one rank ``k >= 0``, the same operations in the same order."""
+        """``_RankLaw.cdf`` of one rank ``k >= 0`` (the same operations in the same order), and ``k ** -alpha``.
+
+        The second value is NaN within the table, where it is not computed.
+        """
         if k <= k0:
-            return table[k - 1] if k > 0 else 0.0
+            return (table[k - 1] if k > 0 else 0.0), np.nan
         x = np.float64(k)
         f = x**-alpha
         prim = math.log(x) if b == 0.0 else math.expm1(b * math.log(x)) / b
@@ -403,15 +427,21 @@ if _numba is not None:
             + 0.5 * f
             - alpha * f / (12.0 * x)
             + alpha * (alpha + 1) * (alpha + 2) * f / (720.0 * math.pow(x, 3.0))
-        )
+        ), f
 
     @_njit
-    def _nb_draw(t, table, k0, const, alpha, n, ranks):  # pragma: no cover - compiled
+    def _nb_draw(t, table, k0, const, alpha, n, ranks, powers):  # pragma: no cover - compiled
         """``_RankLaw.draw`` for sorted targets ``t = v * C(n)``: ranks with ``C(k-1) < t <= C(k)``.
 
         Within the table, each target gallops on from the previous answer;
-        beyond it, the Euler-Maclaurin inverse gives a guess that is checked
-        (and moved by one rank when rounding put it off) against ``C``.
+        beyond it, the Euler-Maclaurin inverse gives a guess ``k`` that is
+        checked (and moved by one rank when rounding put it off) against ``C``.
+        ``C(k-1) < t`` needs no evaluation of ``C(k-1)`` when ``t`` lies well
+        above ``C(k) - k ** -alpha`` (the two evaluations differ from the exact
+        sums by ~1e-16 of ``C``, the margin is 1e-9 of it) or when ``k`` was
+        reached by stepping up from ``k - 1``, so the ranks are the ones the
+        checks of both ``C(k)`` and ``C(k-1)`` give. ``powers[i]`` is
+        ``ranks[i] ** -alpha`` where it was computed on the way, NaN elsewhere.
         """
         b = 1.0 - alpha
         top = min(n, k0)
@@ -421,6 +451,7 @@ if _numba is not None:
             if n <= k0 or x <= table[k0 - 1]:
                 j = _nb_gallop(table, j, top, x)
                 ranks[i] = j + 1
+                powers[i] = np.nan
                 continue
             # the inverse of the primitive at t - C's constant (its exp(y) at alpha = 1)
             y = x - const
@@ -428,18 +459,34 @@ if _numba is not None:
             guess = math.exp(inner)
             k = np.int64(math.ceil(guess - 0.5))
             k = min(max(k, k0 + 1), n)
-            while k < n and _nb_cdf(k, table, k0, const, alpha, b) < x:
+            stepped_up = False
+            c, f = np.nan, np.nan
+            while k < n:
+                c, f = _nb_cdf(k, table, k0, const, alpha, b)
+                if c >= x:
+                    break
                 k += 1
-            while k > k0 + 1 and _nb_cdf(k - 1, table, k0, const, alpha, b) >= x:
-                k -= 1
+                stepped_up = True
+                c, f = np.nan, np.nan
+            # C(k - 1) < x is known when k stepped up, or certain with the margin
+            if not stepped_up and not (c == c and x - (c - f) > 1e-9 * c):
+                while k > k0 + 1:
+                    below, f_below = _nb_cdf(k - 1, table, k0, const, alpha, b)
+                    if below < x:
+                        break
+                    k -= 1
+                    f = f_below
             ranks[i] = k
+            powers[i] = f
 
     @_njit
     def _nb_mixture(u, v, table, k0, const, total, alpha, n, offset, beta):  # pragma: no cover
         """``_RankLaw.mixture_ranks`` and ``weights`` in one pass: sorted ranks, their weights.
 
         ``v`` is sorted; draw ``i`` is uniform when ``u[i] < offset``. Both
-        components come out sorted and are merged.
+        components come out sorted and are merged. A weight reuses the
+        ``rank ** -alpha`` the draw computed, where it did (the same operation
+        on the same numbers).
         """
         m = len(v)
         n_uniform = 0
@@ -457,15 +504,19 @@ if _numba is not None:
                 t[c] = v[i] * total
                 c += 1
         drawn = np.empty(len(t), np.int64)
-        _nb_draw(t, table, k0, const, alpha, n, drawn)
+        drawn_powers = np.empty(len(t), np.float64)
+        _nb_draw(t, table, k0, const, alpha, n, drawn, drawn_powers)
         ranks = np.empty(m, np.int64)
+        powers = np.empty(m, np.float64)
         a, c = 0, 0
         for i in range(m):
             if c >= len(drawn) or (a < n_uniform and flat[a] <= drawn[c]):
                 ranks[i] = flat[a]
+                powers[i] = np.nan
                 a += 1
             else:
                 ranks[i] = drawn[c]
+                powers[i] = drawn_powers[c]
                 c += 1
         weights = np.empty(m, np.float32)
         if beta == 0:
@@ -473,7 +524,10 @@ if _numba is not None:
             return ranks, weights
         pmin = (1.0 - offset) * np.float64(n) ** -alpha / total + offset / n
         for i in range(m):
-            prob = (1.0 - offset) * np.float64(ranks[i]) ** -alpha / total + offset / n
+            power = powers[i]
+            if power != power:
+                power = np.float64(ranks[i]) ** -alpha
+            prob = (1.0 - offset) * power / total + offset / n
             weights[i] = (prob / pmin) ** -beta
         return ranks, weights
 
@@ -494,6 +548,16 @@ class NumbaRankOrder(RankOrder):
         comp.sort()
         return _nb_keys(comp, np.ascontiguousarray(value), eps)
 
+    def combine(
+        self, idx: np.ndarray, keys: np.ndarray, later_idx: np.ndarray, later_keys: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        return _nb_combine(
+            np.ascontiguousarray(idx, dtype=np.int64),
+            np.ascontiguousarray(keys, dtype=np.int64),
+            np.ascontiguousarray(later_idx, dtype=np.int64),
+            np.ascontiguousarray(later_keys, dtype=np.int64),
+        )
+
     def search(self, keys: np.ndarray) -> np.ndarray:
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         out = np.empty(len(keys), dtype=np.int64)
@@ -502,7 +566,7 @@ class NumbaRankOrder(RankOrder):
 
     def prepare(
         self, idx: np.ndarray, value: np.ndarray, eps: float, filled: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool] | None:
+    ) -> tuple[np.ndarray, np.ndarray, float, bool] | None:
         n = idx.shape[0]
         # out of range (or too many to pack as index * n + position): the checks name it
         if n >= 2**31 or idx.min() < -1 or idx.max() >= len(self.slot):
@@ -510,21 +574,21 @@ class NumbaRankOrder(RankOrder):
         # numpy's (vectorised) sorts beat numba's quicksort on these small arrays
         comp = idx * n + np.arange(n, dtype=np.int64)
         comp.sort()
-        ok, slots, keys, cur, vmax, finite = _nb_prepare(
+        ok, slots, keys, vmax, finite = _nb_prepare(
             comp, np.ascontiguousarray(value, dtype=np.float64), eps, self.slot, filled
         )
         if not ok:
             return None
-        return slots, keys, np.sort(cur), vmax, finite
+        return slots, keys, vmax, finite
 
-    def _move(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None = None) -> None:
+    def _move(self, idx: np.ndarray, keys: np.ndarray) -> None:
         idx = np.ascontiguousarray(idx, dtype=np.int64)
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         self.stale, self.recent, self.above, added = _nb_update(
             self.slot,
             idx,
             keys,
-            np.sort(self.slot[idx]) if cur is None else cur,
+            np.sort(self.slot[idx]),
             np.sort(keys),
             self.sorted,
             self.fence_array(),

@@ -113,28 +113,42 @@ class RankOrder(ABC):
 
     def prepare(
         self, idx: np.ndarray, value: np.ndarray, eps: float, filled: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool] | None:
+    ) -> tuple[np.ndarray, np.ndarray, float, bool] | None:
         """The checks and :meth:`keys_of` of an update in one pass, if the implementation has one.
 
         ``idx`` holds the raw int64 indices (-1: no write), ``value`` their
         priorities; with ``filled >= 0`` every index must hold an entry of a
         storage of ``filled``. Returns ``None`` when the implementation has no
         such pass or the update is not valid (the caller's checks then name the
-        fault), else the unique slots, their keys, their current ``slot``
-        entries sorted (for :meth:`set_keys`), the largest value and whether
-        every ``value + eps`` fits in float32. Changes no state.
+        fault), else the unique slots, their keys, the largest value and
+        whether every ``value + eps`` fits in float32. Changes no state.
         """
         return None
 
-    def set_keys(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None = None) -> None:
-        """Moves the (unique, sorted) slots ``idx`` to their new ``keys``; folds when due.
-
-        ``cur``, when given, is ``np.sort(slot[idx])`` (from :meth:`prepare`).
-        """
-        self._move(idx, keys, cur)
+    def set_keys(self, idx: np.ndarray, keys: np.ndarray) -> None:
+        """Moves the (unique, sorted) slots ``idx`` to their new ``keys``; folds when due."""
+        self._move(idx, keys)
         self._cache = None
         if len(self.recent) > self.fold_threshold:
             self.fold()
+
+    def combine(
+        self, idx: np.ndarray, keys: np.ndarray, later_idx: np.ndarray, later_keys: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Two updates as one: the union of their (unique, sorted) slots, the later key winning.
+
+        ``set_keys(*combine(a, ka, b, kb))`` leaves the same order as
+        ``set_keys(a, ka)`` followed by ``set_keys(b, kb)``, in one pass over
+        the recent set instead of two.
+        """
+        both = np.concatenate((idx, later_idx))
+        both_keys = np.concatenate((keys, later_keys))
+        # stable: of two equal slots, the later update's comes second and is kept
+        order = np.argsort(both, kind="stable")
+        both, both_keys = both[order], both_keys[order]
+        last = np.ones(len(both), dtype=bool)
+        np.not_equal(both[1:], both[:-1], out=last[:-1])
+        return both[last], both_keys[last]
 
     def fold(self) -> None:
         """Merges the recent set into the sorted array and drops its stale entries (O(N)).
@@ -196,7 +210,7 @@ class RankOrder(ABC):
         """
 
     @abstractmethod
-    def _move(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None) -> None:
+    def _move(self, idx: np.ndarray, keys: np.ndarray) -> None:
         """Updates ``slot``, ``n``, ``stale``, ``recent`` and ``above`` for :meth:`set_keys`."""
 
     @abstractmethod
@@ -283,7 +297,7 @@ class NumpyRankOrder(RankOrder):
         lo += sorted_[np.minimum(lo, n - 1)] < keys
         return np.minimum(lo, n).astype(POS)
 
-    def _move(self, idx: np.ndarray, keys: np.ndarray, cur: np.ndarray | None = None) -> None:
+    def _move(self, idx: np.ndarray, keys: np.ndarray) -> None:
         cur = self.slot[idx]
         in_sorted = cur >= 0
         in_recent = cur < -1

@@ -87,7 +87,11 @@ def _order_class(backend: str | None) -> type[RankOrder]:
 
 
 def _order_view(name: str, doc: str) -> property:
-    return property(lambda self: getattr(self._order, name), doc=doc)
+    def view(self: RankPrioritizedSampler) -> Any:
+        self._flush()
+        return getattr(self._order, name)
+
+    return property(view, doc=doc)
 
 
 class RankPrioritizedSampler(PrioritizedSampler):
@@ -237,6 +241,14 @@ class RankPrioritizedSampler(PrioritizedSampler):
         self._order.reset()
         self._max_raw: float | None = None
         self._marked: Any = None
+        # an update held back to be applied together with the next one (see _set_priority)
+        self._pending: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _flush(self) -> None:
+        """Applies the update held back by :meth:`_set_priority`, if any."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            self._order.set_keys(*pending)
 
     def _empty(self) -> None:
         self._init()
@@ -266,6 +278,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
     @property
     def size(self) -> int:
         """Number of entries that hold a priority (``N`` in the formula)."""
+        self._flush()
         return self._order.n
 
     @property
@@ -317,7 +330,12 @@ class RankPrioritizedSampler(PrioritizedSampler):
         """Priority given to new entries: the largest priority seen so far (1.0 at first)."""
         return 1.0 if self._max_raw is None else self._max_raw
 
+    def __getstate__(self) -> dict[str, Any]:
+        self._flush()
+        return self.__dict__.copy()
+
     def __setstate__(self, state: dict[str, Any]) -> None:
+        state.setdefault("_pending", None)
         self.__dict__.update(state)
         if self._order.backend == "numba" and not _package.HAVE_NUMBA:
             self._order = self._order.converted(NumpyRankOrder)
@@ -414,6 +432,8 @@ class RankPrioritizedSampler(PrioritizedSampler):
         value = priority_values(priority, idx.shape[0], self.reduce)
         if idx.shape[0] == 0:
             return
+        if filled_only:
+            self._flush()  # the checks read which slots hold an entry
         # the backend's one-pass checks and keys; None: none, or a fault the checks name
         fast = self._order.prepare(idx, value, self._eps, len(storage) if filled_only else -1)
         if fast is None:
@@ -421,9 +441,8 @@ class RankPrioritizedSampler(PrioritizedSampler):
             if idx.shape[0] == 0:  # only "no write" indices
                 return
             idx, keys, vmax, finite = self._order.keys_of(idx, value, self._eps)
-            cur = None
         else:
-            idx, keys, cur, vmax, finite = fast
+            idx, keys, vmax, finite = fast
         if idx.shape[0] == 0:  # only "no write" indices
             return
         if not finite:
@@ -433,7 +452,16 @@ class RankPrioritizedSampler(PrioritizedSampler):
             )
         if self._max_raw is None or vmax > self._max_raw:
             self._max_raw = vmax
-        self._order.set_keys(idx, keys, cur)
+        # A training step updates the sampled entries' priorities, then the
+        # writer overwrites the oldest slots: the first update is held back and
+        # applied with the second as one (RankOrder.combine), which walks the
+        # recent set once instead of twice. Every read applies a held update
+        # first, so the ranks are exact at every sample.
+        if self._pending is None:
+            self._pending = (idx, keys)
+            return
+        held, self._pending = self._pending, None
+        self._order.set_keys(*self._order.combine(*held, idx, keys))
 
     def _checked_update(
         self, idx: np.ndarray, value: np.ndarray, storage: Storage | None, filled_only: bool
@@ -484,6 +512,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
             if len(missing) == size - self.size:
                 logger.debug("registering %d entries with the default priority", len(missing))
                 self._set_priority(torch.from_numpy(missing), self.default_priority, storage=None)
+                self._flush()
                 return size
         beyond = np.flatnonzero(self._order.slot[size:] != -1)
         if size < self.size and len(beyond):
@@ -507,6 +536,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         Raises:
             RuntimeError: if the buffer is empty.
         """
+        self._flush()
         size = len(storage)
         if size == 0 or self.size == 0:
             raise RuntimeError(
@@ -538,6 +568,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
     # ------------------------------------------------------------ inspection
     def priorities(self) -> torch.Tensor:
         """Stored priorities (``value + eps`` in float32) per slot, NaN for empty slots."""
+        self._flush()
         out = np.full(self._max_capacity, np.nan, dtype=np.float32)
         slot = self._order.slot
         filled = slot != -1
@@ -550,6 +581,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
         Computed from scratch by sorting the priorities, independently of the
         incremental structure used by :meth:`sample`.
         """
+        self._flush()
         out = np.zeros(self._max_capacity, dtype=np.float64)
         order = slots_of(self._order.keys_in_order())
         n = len(order)
