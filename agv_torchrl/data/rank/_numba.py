@@ -328,6 +328,22 @@ if _numba is not None:
         return slots[:u], keys, vmax, finite
 
     @_njit
+    def _nb_order_key(idx, cap):  # pragma: no cover - compiled
+        """``idx * n + position`` (``n = len(idx)``), whether every index lies in ``[-1, cap)``
+        and whether the indices are already non-decreasing (then the result is sorted)."""
+        n = len(idx)
+        comp = np.empty(n, np.int64)
+        ascending = True
+        for i in range(n):
+            s = idx[i]
+            if s < -1 or s >= cap:
+                return comp[:0], False, False
+            comp[i] = s * n + i
+            if i and s < idx[i - 1]:
+                ascending = False
+        return comp, True, ascending
+
+    @_njit
     def _nb_prepare(comp, value, eps, slot, filled):  # pragma: no cover - compiled
         """Checks an update and builds its keys in one pass, without touching any state.
 
@@ -567,13 +583,14 @@ class NumbaRankOrder(RankOrder):
     def prepare(
         self, idx: np.ndarray, value: np.ndarray, eps: float, filled: int
     ) -> tuple[np.ndarray, np.ndarray, float, bool] | None:
-        n = idx.shape[0]
-        # out of range (or too many to pack as index * n + position): the checks name it
-        if n >= 2**31 or idx.min() < -1 or idx.max() >= len(self.slot):
+        # too many to pack as index * n + position, or out of range: the checks name it
+        if idx.shape[0] >= 2**31:
             return None
-        # numpy's (vectorised) sorts beat numba's quicksort on these small arrays
-        comp = idx * n + np.arange(n, dtype=np.int64)
-        comp.sort()
+        comp, in_range, ascending = _nb_order_key(np.ascontiguousarray(idx), len(self.slot))
+        if not in_range:
+            return None
+        if not ascending:  # (the writer's slots usually are)
+            comp.sort()  # numpy's (vectorised) sorts beat numba's quicksort on these small arrays
         ok, slots, keys, vmax, finite = _nb_prepare(
             comp, np.ascontiguousarray(value, dtype=np.float64), eps, self.slot, filled
         )
