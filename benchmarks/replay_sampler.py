@@ -52,7 +52,6 @@ from agv_torchrl.data.rank.sampler import default_fold_threshold
 logger = logging.getLogger("benchmarks.replay_sampler")
 
 MACHINE = "2-core x86_64, torch 2.14.1, 1 thread"
-DATE = "2026-12-17"
 RESULTS = Path(__file__).with_name("RESULTS_replay.md")
 
 
@@ -219,7 +218,7 @@ def run(capacity: int, batch: int, rounds: int, per_round: int, seed: int) -> st
         "## Replay sampler",
         "",
         f"Machine: {MACHINE} ({platform.machine()}, Python {platform.python_version()}, "
-        f"{_versions()}). Date: {DATE}.",
+        f"{_versions()}). Date: {time.strftime('%Y-%m-%d')}.",
         "",
         "Command: `python benchmarks/replay_sampler.py --write"
         + (

@@ -117,7 +117,10 @@ class RankPrioritizedSampler(PrioritizedSampler):
     array sorted by priority, a small sorted set of recently updated entries
     and the sorted positions of the large array's stale entries, so that the
     entry at any global rank is found by binary searches and the ranks are
-    exact after every ``update_priority`` (see ``docs/replay.md``).
+    exact after every ``update_priority`` (see ``docs/replay.md``). An update
+    is held back and applied together with the next one (a training step's
+    priority update with the writer's ``mark_update``: one merge instead of
+    two); every read applies it first, so no result depends on it.
 
     New entries (``extend``, ``add``, ``mark_update``) get the largest priority
     seen so far; a slot overwritten when the storage wraps around takes the new
