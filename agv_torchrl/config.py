@@ -207,9 +207,18 @@ class BufferConfig:
         return self.beta + (self.beta_end - self.beta) * progress
 
 
+#: ``train.compile_mode``: ``None`` (torch.compile's default) or one of torch.compile's modes.
+COMPILE_MODES = (None, "default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+
+
 @dataclass
 class TrainConfig:
     """The training budget and schedule (counted in episodes, as the paper does).
+
+    ``compile=True`` runs the update's loss under ``torch.compile``
+    (:func:`~agv_torchrl.training.compile_loss`; ``compile_mode`` is its
+    ``mode``): the same learning up to float rounding, off by default because
+    it is slower than eager on the CPUs measured (``benchmarks/RESULTS.md``).
 
     Examples:
         >>> TrainConfig(episodes=5000, num_envs=100).start_after  # batch_size * 25
@@ -221,8 +230,21 @@ class TrainConfig:
     update_every: int = 100
     learning_starts: int | None = None
     progress: bool = True
+    compile: bool = False
+    compile_mode: str | None = None
 
     def __post_init__(self) -> None:
+        if self.compile_mode not in COMPILE_MODES:
+            raise ValueError(
+                f"train.compile_mode={self.compile_mode!r}: expected one of "
+                f"{', '.join('null' if m is None else m for m in COMPILE_MODES)} "
+                "(torch.compile's modes; null: its default)"
+            )
+        if self.compile_mode is not None and not self.compile:
+            raise ValueError(
+                f"train.compile_mode={self.compile_mode!r} with train.compile=false: "
+                "set train.compile=true to compile the update"
+            )
         for name in ("episodes", "num_envs", "batch_size", "update_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:

@@ -24,7 +24,8 @@ threads, one after the other, and reports each run's wall time and its
 ``--compile`` fills the default run's buffer with a few collected batches, samples
 one batch of 1024 and times the update on it (the loss's forward and backward and
 both Adam steps), eager and with the loss module under ``torch.compile``
-(inductor), in turns in the same process; the compile time is reported apart.
+(inductor, as ``train.compile=true`` compiles it: ``compile_loss``), in turns in the
+same process; the compile time is reported apart.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from pathlib import Path
 import torch
 
 from agv_torchrl.config import compose_config
-from agv_torchrl.training import Trainer
+from agv_torchrl.training import Trainer, compile_loss
 
 
 def main() -> None:
@@ -171,7 +172,7 @@ def compare_compiled_update(args, rounds: int = 5, per_round: int = 20) -> None:
             optim.step()
 
     start = time.perf_counter()
-    compiled = torch.compile(trainer.loss)
+    compiled = compile_loss(trainer.loss)  # what train.compile=true runs
     update(compiled)
     compile_s = time.perf_counter() - start
     runs = {"eager": trainer.loss, "compiled": compiled}

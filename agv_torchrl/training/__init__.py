@@ -7,6 +7,7 @@ together from a :class:`~agv_torchrl.config.Config`; the entry points
 
 from agv_torchrl.training.builders import (
     Learner,
+    compile_loss,
     make_buffer,
     make_env,
     make_learner,
@@ -39,6 +40,7 @@ __all__ = [
     "RunDir",
     "TrainedPolicy",
     "Trainer",
+    "compile_loss",
     "evaluate_checkpoint",
     "evaluate_policy",
     "load_checkpoint",

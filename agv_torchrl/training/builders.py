@@ -7,11 +7,12 @@ the message names the key a user typed.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.data import TensorDictReplayBuffer
 
@@ -152,6 +153,30 @@ def make_optimizers(cfg: Config, loss: MADDPGLoss) -> tuple[torch.optim.Adam, to
         list(loss.value_network_params.values(True, True)), lr=cfg.algo.lr_critic
     )
     return actor, critic
+
+
+def compile_loss(loss: MADDPGLoss, mode: str | None = None) -> Callable[..., TensorDictBase]:
+    """``loss`` under ``torch.compile`` (inductor), drawing its random numbers as eager does.
+
+    Inductor's own random kernels would draw other numbers than eager's
+    (exploration noise, Gumbel samples); with ``fallback_random`` the compiled
+    update consumes torch's generators exactly as the eager one does, so a
+    compiled run differs from an eager one by float rounding only, and resumes
+    exactly. The returned callable shares ``loss``'s modules and parameters:
+    state dicts, checkpoints and optimisers stay those of ``loss``. ``mode`` is
+    torch.compile's (``train.compile_mode``; ``None``: its default).
+
+    Examples:
+        >>> cfg = Config()
+        >>> loss = make_learner(cfg, make_env(cfg, num_envs=1, seed=0)).loss
+        >>> compiled = compile_loss(loss)  # compiles at its first call
+        >>> compiled._orig_mod is loss
+        True
+    """
+    import torch._inductor
+
+    options = {**torch._inductor.list_mode_options(mode or "default"), "fallback_random": True}
+    return torch.compile(loss, options=options)
 
 
 def make_buffer(cfg: Config, generator: torch.Generator | None = None) -> TensorDictReplayBuffer:

@@ -34,7 +34,13 @@ from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.metrics import episode_metrics, summarize
 from agv_torchrl.envs.validation import available_memory
 from agv_torchrl.objectives import add_agent_done
-from agv_torchrl.training.builders import make_buffer, make_env, make_learner, make_optimizers
+from agv_torchrl.training.builders import (
+    compile_loss,
+    make_buffer,
+    make_env,
+    make_learner,
+    make_optimizers,
+)
 from agv_torchrl.training.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
@@ -227,6 +233,12 @@ class Trainer:
         )
         self.target_updater = SoftUpdate(self.loss, tau=self.cfg.algo.tau)
         self.optim_actor, self.optim_critic = make_optimizers(self.cfg, self.loss)
+        # what the update calls: the loss itself, or with train.compile the same
+        # loss compiled (its modules, state and checkpoints stay self.loss's)
+        train = self.cfg.train
+        self._loss_step = (
+            compile_loss(self.loss, train.compile_mode) if train.compile else self.loss
+        )
 
     def _setup_buffer(self) -> None:
         check_memory(self.cfg, self.env)
@@ -368,7 +380,7 @@ class Trainer:
             return self._learn(batch)
 
     def _learn(self, batch: TensorDictBase) -> dict[str, float]:
-        losses = self.loss(batch)
+        losses = self._loss_step(batch)
         for name in ("loss_value", "loss_actor"):
             if not torch.isfinite(losses[name]):
                 raise NonFiniteLossError(
