@@ -9,6 +9,7 @@ shield) and a short training run; there must be none.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 
 import pytest
@@ -142,3 +143,102 @@ def test_the_check_catches_a_tensor_created_without_a_device():
         assert not mode.calls
         torch.zeros(3)
     assert [call.split()[-1] for call in mode.calls] == ["zeros"]
+
+
+class HostRoundTrips(TorchFunctionMode):
+    """Counts, per ``(function, call)``, the package's calls that read a tensor on the host.
+
+    On a GPU each is a synchronisation: ``bool(t)``, ``t.item()``, ``t.tolist()``,
+    ``t.nonzero()`` (its size depends on the values), boolean-mask indexing...
+    """
+
+    READS = {
+        torch.Tensor.__bool__,
+        torch.Tensor.__int__,
+        torch.Tensor.__float__,
+        torch.Tensor.__index__,
+        torch.Tensor.item,
+        torch.Tensor.tolist,
+        torch.Tensor.numpy,
+        torch.Tensor.cpu,
+        torch.Tensor.nonzero,
+        torch.nonzero,
+        torch.Tensor.masked_select,
+        torch.masked_select,
+        torch.unique,
+        torch.Tensor.unique,
+    }
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: dict[tuple[str, str], int] = {}
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        read = func in self.READS
+        if func in (torch.Tensor.__getitem__, torch.Tensor.__setitem__) and len(args) > 1:
+            index = args[1] if isinstance(args[1], tuple) else (args[1],)
+            read = any(isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in index)
+        caller = sys._getframe(1).f_code
+        if read and "/agv_torchrl/" in caller.co_filename:
+            key = (caller.co_name, getattr(func, "__name__", str(func)))
+            self.calls[key] = self.calls.get(key, 0) + 1
+        return func(*args, **kwargs)
+
+
+@pytest.mark.parametrize("warehouse", [False, True])
+def test_a_step_reads_on_the_host_only_which_worlds_ended(warehouse, monkeypatch):
+    # what a GPU step waits for: maybe_reset's one nonzero (which worlds to
+    # re-draw), and the action check's one bool when actions are validated;
+    # the shield's fall-back, branched on the host on the CPU, is computed
+    # outright elsewhere (HOST_BRANCHES) and gives the same masks
+    from agv_torchrl.envs import shield
+
+    variant = (
+        dict(
+            n_agents=6,
+            n_obstacles=1,
+            n_moving_obstacles=0,
+            layout="warehouse_small",
+            tasks="lifelong",
+            action_mask=True,
+            collision_response="stop",
+            clearance_horizon=4,
+        )  # fmt: skip
+        if warehouse
+        else {}
+    )
+    runs = {}
+    for branches in (("cpu",), ()):
+        monkeypatch.setattr(shield, "HOST_BRANCHES", branches)
+        for validate in (False, True):
+            env = AGVEnv(num_envs=16, seed=0, validate_actions=validate, **variant)
+            td = env.reset()
+            trips, masks = HostRoundTrips(), []
+            torch.manual_seed(0)
+            for _ in range(40):
+                with trips if not branches else contextlib.nullcontext():
+                    _, td = env.step_and_maybe_reset(env.rand_action(td))
+                masks.append(td.get(("agents", "action_mask"), torch.zeros(())).clone())
+            runs[branches, validate] = masks
+            if not branches:
+                expect = {("maybe_reset", "nonzero"): 40}
+                if validate:
+                    expect[("decode_checked_one_hot", "__bool__")] = 40
+                assert trips.calls == expect
+    for masks in runs.values():
+        assert all(torch.equal(a, b) for a, b in zip(masks, runs[("cpu",), False], strict=True))
+    # the fall-back itself: an AGV on top of an obstacle has no safe action
+    boxed = dict(
+        position=torch.zeros(2, 1, 2), heading=torch.zeros(2, 1), speed=torch.zeros(2, 1),
+        parked=torch.zeros(2, 1, dtype=torch.bool), obstacle_velocity=torch.zeros(2, 1, 2),
+        obstacles=torch.tensor([[[0.01, 0.0]], [[0.5, 0.5]]]), n_static=1,
+        action_table=torch.tensor([[0.5, 0.0], [0.0, 1.0], [-0.5, 0.0]]), dt=0.1,
+        collision_distance=0.07, agent_collision_distance=0.07,
+    )  # fmt: skip
+    masks = []
+    for branches in (("cpu",), ()):
+        monkeypatch.setattr(shield, "HOST_BRANCHES", branches)
+        masks.append(shield.safe_action_mask(**boxed))
+    assert torch.equal(masks[0], masks[1])
+    assert masks[0][0].sum() == 1 and masks[0][1].all()  # the most room; all clear

@@ -675,14 +675,16 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         done = tensordict.get("done", None)
         if done is None or tuple(done.shape) != (self.num_envs, 1):
             return super().maybe_reset(tensordict)
-        if not bool(done.any()):
-            return tensordict
         ended = done.reshape(self.num_envs)
-        if bool(ended.all()):
+        # the one host round trip of a step on a GPU: how many worlds ended, and which
+        worlds = ended.nonzero().squeeze(-1)
+        count = worlds.numel()
+        if count == 0:
+            return tensordict
+        if count == self.num_envs:
             self._respawn(None, self.num_envs)
             return tensordict.update(self._observe_now())
-        worlds = ended.nonzero().squeeze(-1)
-        start = self._respawn(worlds, worlds.numel())
+        start = self._respawn(worlds, count)
         if start is not None and self._write_drawn_observation(tensordict, worlds, start):
             return tensordict
         fresh = self._observe_now()
@@ -729,11 +731,10 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         if mask is None:
             self._respawn(None, self.num_envs)
             return
-        mask = mask.reshape(self.num_envs)
-        if bool(mask.all()):
+        worlds = mask.reshape(self.num_envs).nonzero().squeeze(-1)
+        if worlds.numel() == self.num_envs:
             self._respawn(None, self.num_envs)
-        elif bool(mask.any()):
-            worlds = mask.nonzero().squeeze(-1)
+        elif worlds.numel():
             self._respawn(worlds, worlds.numel())
 
     def _observe_now(self) -> TensorDictBase:

@@ -38,6 +38,10 @@ if TYPE_CHECKING:
     from agv_torchrl.envs.agv_env import AGVEnv
     from agv_torchrl.envs.floor import Floor
 
+#: Device types on which a branch may read a tensor on the host (cheap there);
+#: elsewhere the shield computes what such a branch would skip.
+HOST_BRANCHES = ("cpu",)
+
 
 def safe_action_mask_of(env: AGVEnv) -> torch.Tensor:
     """:func:`safe_action_mask` for the current state of ``env``'s worlds ``[B, n, A]``.
@@ -145,9 +149,10 @@ def safe_action_mask(
         gap = gap.masked_fill(torch.eye(n, dtype=torch.bool, device=gap.device)[:, None], torch.inf)
         safe = safe & (gap > agent_collision_distance).all(-1)
 
-    # fall-backs, so that at least one action stays allowed
+    # fall-backs, so that at least one action stays allowed; on the CPU only
+    # when needed, on a GPU always (the same result, without a host round trip)
     none = ~safe.any(-1, keepdim=True)
-    if bool(none.any()):
+    if safe.device.type not in HOST_BRANCHES or bool(none.any()):
         room = (
             static_gap.amin(-1)
             if static_gap.shape[-1]
