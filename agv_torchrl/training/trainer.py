@@ -13,6 +13,7 @@ import functools
 import importlib.util
 import json
 import logging
+import math
 import signal
 import time
 from collections.abc import Callable
@@ -381,10 +382,14 @@ class Trainer:
 
     def _learn(self, batch: TensorDictBase) -> dict[str, float]:
         losses = self._loss_step(batch)
+        # the logged numbers, read on the host at once (one synchronisation on a GPU)
+        names = [n for n in ("loss_value", "loss_actor", "teacher_agreement") if n in losses]
+        read = torch.stack([losses[n].detach() for n in names]).tolist()
+        values = dict(zip(names, read, strict=True))
         for name in ("loss_value", "loss_actor"):
-            if not torch.isfinite(losses[name]):
+            if not math.isfinite(values[name]):
                 raise NonFiniteLossError(
-                    f"{name} is {losses[name].item()} at update {self.counters.updates} "
+                    f"{name} is {values[name]} at update {self.counters.updates} "
                     f"(episode {self.counters.episode}); the last good checkpoint in "
                     f"{self.run.checkpoints} is kept"
                 )
@@ -403,13 +408,7 @@ class Trainer:
         with self._timed("priority"):
             self.buffer.update_tensordict_priority(batch)
         self.counters.updates += 1
-        out = {
-            "loss_actor": losses["loss_actor"].item(),
-            "loss_value": losses["loss_value"].item(),
-        }
-        if "teacher_agreement" in losses:
-            out["teacher_agreement"] = losses["teacher_agreement"].item()
-        return out
+        return {name: values[name] for name in ("loss_actor", "loss_value", *names[2:])}
 
     @contextmanager
     def _timed(self, name: str):
