@@ -37,6 +37,10 @@ Usage::
     python benchmarks/env_throughput.py --sizes 1024 --agents 2 --envs agv vmas
     python benchmarks/env_throughput.py --warehouse --sizes 1024 --agents 8 16 32 64 \
         --envs agv vmas
+    python benchmarks/env_throughput.py --device cuda --envs agv vmas --collector
+
+``--device`` puts AGVEnv and VMAS on that device (MPE2 stays on the CPU, so it is
+refused there); every timing then waits for the GPU's queued work.
 """
 
 from __future__ import annotations
@@ -57,13 +61,21 @@ from agv_torchrl.envs import AGVEnv
 ENVS = ("agv", "vmas", "mpe2", "agv_before")
 
 
+def _synchronize() -> None:
+    """Waits for the GPU's queued work (a timing ends when the work has, not when it is queued)."""
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        torch.cuda.synchronize()
+
+
 def _calibrate(run: Callable[[int], int], min_time: float) -> int:
     """Number of steps that ``run`` takes at least ``min_time`` seconds for."""
     run(3)  # warm-up
     steps = 4
     while True:
+        _synchronize()
         start = time.perf_counter()
         run(steps)
+        _synchronize()
         elapsed = time.perf_counter() - start
         if elapsed >= min_time:
             return steps
@@ -82,8 +94,10 @@ def _time_interleaved(
     best = dict.fromkeys(runs, 0.0)
     for _ in range(repeats):
         for name, run in runs.items():
+            _synchronize()
             start = time.perf_counter()
             done = run(steps[name])
+            _synchronize()
             best[name] = max(best[name], done / (time.perf_counter() - start))
     return best
 
@@ -125,20 +139,28 @@ def collector_runner(env, steps_per_batch: int) -> Callable[[int], int]:
     return run
 
 
-def make_agv(num_envs: int, n_agents: int, *, lockstep: bool = False, before: bool = False):
+def make_agv(
+    num_envs: int,
+    n_agents: int,
+    *,
+    lockstep: bool = False,
+    before: bool = False,
+    device: str = "cpu",
+):
     env = AGVEnv(
         num_envs=num_envs,
         n_agents=n_agents,
         terminate_on_completion=not lockstep,
         draw_ahead=not before,
         seed=0,
+        device=device,
     )
     if before:  # TorchRL's generic partial reset, a merge of the reset worlds per entry
         env.maybe_reset = functools.partial(EnvBase.maybe_reset, env)
     return env
 
 
-def make_warehouse(num_envs: int, n_agents: int) -> AGVEnv:
+def make_warehouse(num_envs: int, n_agents: int, device: str = "cpu") -> AGVEnv:
     """AGVEnv of the ``env=warehouse_{n_agents}`` preset, with the env's own rules of the world.
 
     ``env_rules=paper`` keeps ``collision_response``, ``proximity_weight`` and
@@ -147,11 +169,11 @@ def make_warehouse(num_envs: int, n_agents: int) -> AGVEnv:
     from agv_torchrl.config import compose_config
     from agv_torchrl.training.builders import make_env
 
-    cfg = compose_config([f"env=warehouse_{n_agents}", "env_rules=paper"])
+    cfg = compose_config([f"env=warehouse_{n_agents}", "env_rules=paper", f"device={device}"])
     return make_env(cfg, num_envs=num_envs, seed=0)
 
 
-def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None):
+def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None, device: str = "cpu"):
     from torchrl.envs.libs.vmas import VmasEnv
 
     with warnings.catch_warnings():
@@ -161,7 +183,7 @@ def make_vmas(num_envs: int, n_agents: int, max_steps: int | None = None):
             num_envs=num_envs,
             n_agents=n_agents,
             max_steps=max_steps,
-            device="cpu",
+            device=device,
             seed=0,
         )
 
@@ -188,6 +210,10 @@ def mpe2_runner(num_envs: int, n_agents: int, max_copies: int) -> tuple[Callable
     return run, copies
 
 
+def _device_name(device: str) -> str:
+    return torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else device
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
@@ -212,12 +238,18 @@ def main() -> None:
     parser.add_argument(
         "--warehouse", action="store_true", help="AGVEnv of the env=warehouse_N presets"
     )
+    parser.add_argument(
+        "--device", default="cpu", help="AGVEnv's and VMAS's device (cpu, cuda, cuda:N)"
+    )
     args = parser.parse_args()
+    if args.device != "cpu" and "mpe2" in args.envs:
+        parser.error("mpe2 runs on the CPU only: leave it out of --envs with --device")
     torch.set_num_threads(1)
     torch.manual_seed(0)
 
     print(
         f"# {platform.machine()}, {torch.get_num_threads()} torch thread, torch {torch.__version__}"
+        + (f", device {args.device} ({_device_name(args.device)})" if args.device != "cpu" else "")
     )
     header = "| num_envs | AGVs | " + " | ".join(f"{e} steps/s" for e in args.envs)
     if {"agv", "vmas"} <= set(args.envs):
@@ -236,14 +268,20 @@ def main() -> None:
             for name in args.envs:
                 if name in ("agv", "agv_before", "vmas"):
                     if name == "vmas":
-                        env = make_vmas(num_envs, n_agents, 25 if episodes else None)
+                        env = make_vmas(num_envs, n_agents, 25 if episodes else None, args.device)
                     elif args.warehouse and name == "agv":
-                        env = make_warehouse(num_envs, n_agents)
+                        env = make_warehouse(num_envs, n_agents, args.device)
                         step = env.step(env.rand_action(env.reset()))
                         per_world = step.bytes() / num_envs
                     else:
                         before = name == "agv_before"
-                        env = make_agv(num_envs, n_agents, lockstep=args.lockstep, before=before)
+                        env = make_agv(
+                            num_envs,
+                            n_agents,
+                            lockstep=args.lockstep,
+                            before=before,
+                            device=args.device,
+                        )
                     if args.collector:
                         runs[name] = collector_runner(env, args.collector_steps)
                     else:

@@ -53,6 +53,7 @@ def main() -> None:
     parser.add_argument("--algo", default="maddpg_per")
     parser.add_argument("--compile", action="store_true", help="eager vs torch.compile update")
     parser.add_argument("--against", metavar="REV", help="time default runs of REV and today")
+    parser.add_argument("--device", default="cpu", help="the run's device (cpu, cuda, cuda:N)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.against:
@@ -68,6 +69,7 @@ def main() -> None:
         "train.progress=false",
         "eval.interval=1000",
         "logger=none",
+        f"device={args.device}",
     ]
     if not args.full:
         overrides.append("train.learning_starts=0")  # measure updates from the first batch
@@ -155,7 +157,9 @@ def compare_default_runs(args) -> None:
 
 def compare_compiled_update(args, rounds: int = 5, per_round: int = 20) -> None:
     """Milliseconds per update on one fixed batch, eager and compiled, in turns."""
-    cfg = compose_config([f"algo={args.algo}", "train.progress=false", "logger=none"])
+    cfg = compose_config(
+        [f"algo={args.algo}", "train.progress=false", "logger=none", f"device={args.device}"]
+    )
     trainer = Trainer(cfg, tempfile.mkdtemp())
     batches = iter(trainer.collector)
     while len(trainer.buffer) < 4 * cfg.train.batch_size:
@@ -171,21 +175,30 @@ def compare_compiled_update(args, rounds: int = 5, per_round: int = 20) -> None:
         for optim in optims:
             optim.step()
 
+    def synchronize() -> None:  # a GPU timing ends when its queued work has
+        if torch.device(args.device).type == "cuda":
+            torch.cuda.synchronize()
+
     start = time.perf_counter()
     compiled = compile_loss(trainer.loss)  # what train.compile=true runs
     update(compiled)
+    synchronize()
     compile_s = time.perf_counter() - start
     runs = {"eager": trainer.loss, "compiled": compiled}
     best = dict.fromkeys(runs, float("inf"))
     for _ in range(rounds):
         for name, loss_fn in runs.items():
             update(loss_fn)  # warm
+            synchronize()
             start = time.perf_counter()
             for _ in range(per_round):
                 update(loss_fn)
+            synchronize()
             best[name] = min(best[name], (time.perf_counter() - start) / per_round)
     report = {
-        "command": "python benchmarks/train_speed.py --compile",
+        "command": "python benchmarks/train_speed.py --compile"
+        + (f" --device {args.device}" if args.device != "cpu" else ""),
+        "device": args.device,
         "threads": args.threads,
         "algo": args.algo,
         "batch_size": cfg.train.batch_size,
