@@ -468,7 +468,7 @@ def check_known_keys(cfg: DictConfig, prefix: str = "") -> None:
         >>> check_known_keys(cfg)
         Traceback (most recent call last):
         ...
-        ValueError: train.num_env=8: not a key of train.*; did you mean train.num_envs? (expected one of: episodes, num_envs, batch_size, update_every, learning_starts, progress)
+        ValueError: train.num_env=8: not a key of train.*; did you mean train.num_envs? (expected one of: episodes, num_envs, batch_size, update_every, learning_starts, progress, compile, compile_mode)
     """
     import dataclasses
     import difflib
