@@ -56,6 +56,12 @@ from agv_torchrl.training import Trainer, compile_loss, load_checkpoint, make_en
 HERE = Path(__file__).resolve().parent
 
 
+def _require(condition: bool, message: str) -> None:
+    """A check that ``python -O`` keeps (an ``assert`` would be dropped)."""
+    if not condition:
+        raise AssertionError(message)
+
+
 def _off_device(td, device: torch.device) -> list[str]:
     return [
         str(key)
@@ -76,14 +82,14 @@ def check_env(device: torch.device, quick: bool) -> str:
         for _ in range(30):  # 25-step episodes: partial and full resets
             _, td = env.step_and_maybe_reset(env.rand_action(td))
         off = _off_device(td, device)
-        assert not off, f"{name}: entries off {device}: {off}"
+        _require(not off, f"{name}: entries off {device}: {off}")
         obs = td["agents", "observation"]
-        assert torch.isfinite(obs).all(), f"{name}: non-finite observations"
+        _require(torch.isfinite(obs).all(), f"{name}: non-finite observations")
         lines.append(f"{name}: 30 steps with resets, every entry on {device}, finite")
     return "\n".join(lines)
 
 
-def _small_run(device: torch.device, episodes: int, extra: tuple[str, ...] = ()) -> list[str]:
+def _small_run(device: torch.device, episodes: int) -> list[str]:
     return [
         f"device={device}",
         f"train.episodes={episodes}",
@@ -98,7 +104,6 @@ def _small_run(device: torch.device, episodes: int, extra: tuple[str, ...] = ())
         "buffer.capacity=1000",
         "checkpoint.keep_buffer=true",  # the resume check extends a finished run
         "logger=none",
-        *extra,
     ]
 
 
@@ -108,15 +113,15 @@ def check_training(device: torch.device, quick: bool, root: Path) -> str:
     trained = load_checkpoint(root / "run" / "checkpoints" / "last.pt", device=str(device))
     env = trained.make_env(num_envs=3, seed=1)
     action = trained.policy(env.reset())["agents", "action"]
-    assert action.device.type == device.type, f"the policy acts on {action.device}"
-    assert (root / "run" / "eval.json").is_file(), "no eval.json"
+    _require(action.device.type == device.type, f"the policy acts on {action.device}")
+    _require((root / "run" / "eval.json").is_file(), "no eval.json")
     return (
         f"{summary['episode']} episodes, {summary['updates']} updates; checkpoint policy acts "
         f"on {action.device}"
     )
 
 
-def check_resume(device: torch.device, quick: bool, root: Path) -> str:
+def check_resume(device: torch.device, root: Path) -> str:
     full = Trainer(compose_config(_small_run(device, 16)), root / "full")
     full.train()
     Trainer(compose_config(_small_run(device, 8)), root / "half").train()
@@ -126,12 +131,12 @@ def check_resume(device: torch.device, quick: bool, root: Path) -> str:
     resumed.train()
     a, b = full.loss.state_dict(), resumed.loss.state_dict()
     differ = [k for k in a if not torch.equal(a[k], b[k])]
-    assert not differ, f"resumed parameters differ: {differ[:5]}"
-    assert resumed.counters.updates == full.counters.updates
+    _require(not differ, f"resumed parameters differ: {differ[:5]}")
+    _require(resumed.counters.updates == full.counters.updates, "the update counts differ")
     return f"16 episodes at once == 8 + resume + 8, {len(a)} tensors bit for bit"
 
 
-def check_compiled(device: torch.device, quick: bool, root: Path) -> str:
+def check_compiled(device: torch.device, root: Path) -> str:
     trainer = Trainer(compose_config(_small_run(device, 8)), root / "compiled")
     batches = iter(trainer.collector)
     while len(trainer.buffer) < 2 * trainer.cfg.train.batch_size:
@@ -196,12 +201,10 @@ def main() -> None:
         checks: list[tuple[str, Callable[[], str]]] = [
             ("env on the device", lambda: check_env(device, args.quick)),
             ("training on the device", lambda: check_training(device, args.quick, Path(tmp))),
-            ("exact resume on the device", lambda: check_resume(device, args.quick, Path(tmp))),
+            ("exact resume on the device", lambda: check_resume(device, Path(tmp))),
         ]
         if not args.quick:
-            checks.append(
-                ("compiled update", lambda: check_compiled(device, args.quick, Path(tmp)))
-            )
+            checks.append(("compiled update", lambda: check_compiled(device, Path(tmp))))
         for title, check in checks:
             start = time.perf_counter()
             try:
