@@ -173,8 +173,10 @@ if _numba is not None:
         order, then the empty slots (-1), then the sorted-array keys in key
         order; ``new_keys`` is ``np.sort(keys)``. Updates ``slot`` in place and
         returns the new stale positions, recent keys and above counts and the
-        number of slots that were empty. The merges gallop over the long
-        arrays and copy the runs between the (few) changes.
+        number of slots that were empty. The merges scan the arrays linearly:
+        with a training step's ~2000 changes in a recent set of up to
+        ``fold_threshold`` entries, the runs between changes are a few entries
+        long, too short for a gallop per run to pay.
         """
         k, m, nd = len(idx), len(recent), len(stale)
         n_recent = 0
