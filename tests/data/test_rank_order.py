@@ -170,6 +170,39 @@ class TestRankOrder:
             np.testing.assert_array_equal(o.sorted, before)
             assert (o.slot[o.slot != -1] >= 0).all()  # no recent flag left
 
+    @NEEDS_NUMBA
+    @pytest.mark.parametrize("changes", [1, 3, 17, 40, 400])
+    def test_compiled_fold_is_the_reference_fold(self, changes):
+        # the block copies overrun runs of every length (a run of 1, runs of
+        # hundreds, one reaching the end of a full sorted array, recent entries
+        # ranked first and last): the same arrays and fence as the numpy fold
+        rng = np.random.default_rng(changes)
+        cap = 1000
+        slots = np.arange(cap)
+        base = NumpyRankOrder(cap, 10**6)
+        base.load(slots, keys.pack(rng.random(cap, dtype=np.float32), slots))
+        top, bottom = base.sorted[[0, -1]] & keys.SLOT_MASK
+        idx = np.unique(np.concatenate(([top, bottom], rng.integers(0, cap, changes))))
+        value = rng.random(len(idx), dtype=np.float32)
+        value[idx == top], value[idx == bottom] = 0.0, 2.0  # the first becomes last and back
+        pair = [NumpyRankOrder(cap, 10**6), NumbaRankOrder(cap, 10**6)]
+        for order in pair:
+            order.load(slots, base.slot.copy())
+            order.set_keys(idx, keys.pack(value, idx))
+            assert len(order.recent) == len(order.stale) == len(idx)
+            order.fold()
+            assert len(order.sorted) == cap
+            np.testing.assert_array_equal(order.sorted, order.keys_in_order())
+            np.testing.assert_array_equal(order.fence_array(), order.sorted[15::16])
+        for name in ("slot", "sorted", "fence"):
+            np.testing.assert_array_equal(getattr(pair[0], name), getattr(pair[1], name))
+        # a second fold reads the first one's buffer (spare entries and all)
+        for order in pair:
+            order.set_keys(idx[:1], keys.pack(np.float32([0.5]), idx[:1]))
+            order.fold()
+            np.testing.assert_array_equal(order.sorted, order.keys_in_order())
+        np.testing.assert_array_equal(pair[0].sorted, pair[1].sorted)
+
     def test_load_resets_to_a_folded_order(self):
         order = NumpyRankOrder(8, 4)
         slots = np.array([1, 5, 6])

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from agv_torchrl.data.rank.keys import FENCE, POS, SLOT_BITS, SLOT_MASK, TOP
+from agv_torchrl.data.rank.keys import FENCE, FOLD_BLOCK, POS, SLOT_BITS, SLOT_MASK, TOP
 from agv_torchrl.data.rank.law import _RankLaw
 from agv_torchrl.data.rank.order import RankOrder
 
@@ -36,8 +36,8 @@ if _numba is not None:
         except RuntimeError:  # no writable cache location: compile in every process
             return _numba.njit(nogil=True)(fn)
 
-    # the kernels hard-code the fence's block size of 16
-    assert FENCE == 16
+    # the kernels hard-code the fence's block size and the fold's block of 16
+    assert FENCE == 16 and FOLD_BLOCK == 16
     _NB_FLAG = np.int64(-(2**63))
     _NB_KEY_MASK = np.int64(2**63 - 1)
     _NB_SLOT_MASK = np.int64(SLOT_MASK)
@@ -391,43 +391,51 @@ if _numba is not None:
         return ok, slots[:u], keys, vmax, finite
 
     @_njit
-    def _nb_fold(sorted_, stale, recent, above, out, slot):  # pragma: no cover - compiled
-        """Writes the valid sorted-array entries merged with the recent ones into ``out``.
+    def _nb_fold(sorted_, stale, recent, above, buf, n_out, slot):  # pragma: no cover - compiled
+        """Writes the valid sorted-array entries merged with the recent ones into ``buf[:n_out]``.
 
-        Recent entry ``j`` goes to ``out[j + above[j]]``, the runs of valid
-        entries between them are copied (the loops stay short and branch-free,
-        which matters at ~30 entries per run), and the new fence
-        (``out[16 b + 15]``) is read off the copied runs while they are in cache.
+        Walks the breaks between runs in the order of the valid entries: valid
+        entry ``q`` is ``sorted_[q + d]`` with ``d`` the stale entries skipped
+        so far, and goes to ``buf[q + j]`` with ``j`` the recent entries
+        written so far (recent entry ``j`` precedes valid entry ``above[j]``).
+        At ~30 entries per run, what costs is the run's overhead, so the runs
+        are copied in blocks of 16 that may overrun (into entries written
+        later, or into the buffer's spare :data:`FOLD_BLOCK` entries), on
+        unsigned indices (no negative-index checks: the copy loop vectorises);
+        and a break writes ``recent[j]`` whatever its kind (a skipped stale
+        entry's write is overwritten by what comes next). Returns the new fence
+        ``buf[16 b + 15]``.
         """
-        ns, nd, m, n_out = len(sorted_), len(stale), len(recent), len(out)
-        fence = np.empty(n_out // 16, np.int64)
-        s, d, o = 0, 0, 0
-        nxt = stale[0] if nd else ns  # the next stale position
-        for j in range(m + 1):
-            target = j + above[j] if j < m else n_out
-            while o < target:
-                while s == nxt:
-                    s += 1
-                    d += 1
-                    nxt = stale[d] if d < nd else ns
-                cnt = min(nxt - s, target - o)
-                src = sorted_[s : s + cnt]
-                dst = out[o : o + cnt]
-                for q in range(cnt):
-                    dst[q] = src[q]
-                f = o >> 4
-                while 16 * f + 15 < o + cnt:
-                    fence[f] = src[16 * f + 15 - o]
-                    f += 1
-                o += cnt
-                s += cnt
-            if j < m:
-                out[o] = recent[j]
-                slot[recent[j] & _NB_SLOT_MASK] = recent[j]
-                if o & 15 == 15:
-                    fence[o >> 4] = recent[j]
-                o += 1
-        return fence
+        ns, nd, m = len(sorted_), len(stale), len(recent)
+        n_valid = ns - nd
+        block, ns_u = np.uint64(16), np.uint64(ns)  # unsigned against unsigned (not float)
+        end = np.int64(1) << 62
+        fill = recent[m - 1] if m else np.int64(0)
+        q, d, j = 0, 0, 0
+        while True:
+            qs = np.int64(stale[d]) - d if d < nd else end
+            qr = np.int64(above[j]) if j < m else end
+            nxt = min(qs, qr, n_valid)
+            src, dst, cnt = np.uint64(q + d), np.uint64(q + j), np.uint64(nxt - q)
+            if src + cnt + block <= ns_u:
+                c = np.uint64(0)
+                while c < cnt:
+                    for i in range(block):
+                        buf[dst + c + i] = sorted_[src + c + i]
+                    c += block
+            else:  # a block could read past the sorted array
+                for i in range(cnt):
+                    buf[dst + i] = sorted_[src + i]
+            q = nxt
+            if qs == end and qr == end:
+                break
+            is_recent = qr <= qs
+            buf[q + j] = recent[j] if j < m else fill
+            j += is_recent
+            d += 1 - is_recent
+        for i in range(m):
+            slot[recent[i] & _NB_SLOT_MASK] = recent[i]
+        return buf[15:n_out:16].copy()
 
     @_njit
     def _nb_cdf(k, table, k0, const, alpha, b):  # pragma: no cover - compiled
@@ -619,8 +627,8 @@ class NumbaRankOrder(RankOrder):
         )
         self.n += added
 
-    def _merge(self, out: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return _nb_fold(self.sorted, self.stale, self.recent, self.above, out, self.slot)
+    def _merge(self, buf: np.ndarray, n_out: int, mask: np.ndarray) -> np.ndarray:
+        return _nb_fold(self.sorted, self.stale, self.recent, self.above, buf, n_out, self.slot)
 
     def keys_at_ranks(self, ranks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # one forward pass over the sorted ranks

@@ -24,6 +24,9 @@ KEY_MASK = np.int64(2**63 - 1)
 POS = np.int32
 #: block size of the fence over the sorted array (a power of two)
 FENCE = 16
+#: spare entries at the end of each fold buffer: the compiled fold copies runs
+#: in blocks of this many entries, writing up to ``FOLD_BLOCK - 1`` past a run
+FOLD_BLOCK = 16
 
 
 def pack(priority: np.ndarray, slots: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ import numpy as np
 
 from agv_torchrl.data.rank.keys import (
     FENCE,
+    FOLD_BLOCK,
     KEY_MASK,
     POS,
     RECENT_FLAG,
@@ -155,19 +156,21 @@ class RankOrder(ABC):
 
         The output goes to preallocated buffers (two of them, used in turn):
         writing 8 MB into fresh memory would cost as much again in page faults.
+        Each holds :data:`~agv_torchrl.data.rank.keys.FOLD_BLOCK` spare entries
+        past ``capacity`` for the block copies of the compiled fold.
         """
         if self._buffers is None:
             cap = self.capacity
             self._buffers = (
-                np.empty(cap, dtype=np.int64),
-                np.empty(cap, dtype=np.int64),
+                np.empty(cap + FOLD_BLOCK, dtype=np.int64),
+                np.empty(cap + FOLD_BLOCK, dtype=np.int64),
                 np.empty(cap, dtype=bool),
             )
         first, second, mask = self._buffers
         n_out = len(self.sorted) - len(self.stale) + len(self.recent)
-        out = (second if np.may_share_memory(self.sorted, first) else first)[:n_out]
-        fence = self._merge(out, mask)
-        self.sorted = out
+        buf = second if np.may_share_memory(self.sorted, first) else first
+        fence = self._merge(buf, n_out, mask)
+        self.sorted = buf[:n_out]
         self.fence = fence
         self.stale = np.empty(0, dtype=POS)
         self.recent = np.empty(0, dtype=np.int64)
@@ -214,11 +217,12 @@ class RankOrder(ABC):
         """Updates ``slot``, ``n``, ``stale``, ``recent`` and ``above`` for :meth:`set_keys`."""
 
     @abstractmethod
-    def _merge(self, out: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
-        """Writes the folded order into ``out``; returns its fence (or ``None``: on demand).
+    def _merge(self, buf: np.ndarray, n_out: int, mask: np.ndarray) -> np.ndarray | None:
+        """Writes the folded order into ``buf[:n_out]``; returns its fence (or ``None``: on demand).
 
-        Also clears the recent flags of ``slot``; ``mask`` is a scratch array
-        of ``capacity`` booleans.
+        May write scratch values into the spare entries ``buf[n_out:]``. Also
+        clears the recent flags of ``slot``; ``mask`` is a scratch array of
+        ``capacity`` booleans.
         """
 
 
@@ -339,7 +343,8 @@ class NumpyRankOrder(RankOrder):
             self.above -= np.repeat(np.arange(len(first) + 1, dtype=POS), steps)
         self.stale = _splice(self.stale, None, pos)
 
-    def _merge(self, out: np.ndarray, mask: np.ndarray) -> None:
+    def _merge(self, buf: np.ndarray, n_out: int, mask: np.ndarray) -> None:
+        out = buf[:n_out]
         nsorted, m = len(self.sorted), len(self.recent)
         if len(self.stale):
             valid = mask[:nsorted]
