@@ -171,6 +171,25 @@ class TestRankOrder:
             assert (o.slot[o.slot != -1] >= 0).all()  # no recent flag left
 
     @NEEDS_NUMBA
+    @pytest.mark.parametrize("k", [1, 32, 33, 48, 49, 2000])
+    def test_search_is_searchsorted_for_clustered_and_spread_keys(self, k):
+        # keys placed in windows between every 16th key, or searched in full: searchsorted's answers
+        rng = np.random.default_rng(k)
+        order = NumbaRankOrder(5000, 10**6)
+        slots = np.arange(5000)
+        order.load(slots, keys.pack(rng.integers(0, 50, 5000).astype(np.float32), slots))
+        a = order.sorted
+        probes = [
+            np.sort(rng.integers(a[0] - 10, a[-1] + 10, k)),  # spread, past both ends
+            np.sort(a[rng.integers(0, 5000, k)]),  # existing keys, duplicates included
+            a[100] + np.arange(k),  # clustered: one run of consecutive keys
+            np.sort(np.concatenate((a[7:8].repeat(k // 2), a[4000] + np.arange(k - k // 2)))),
+        ]
+        for probe in probes:
+            got = order.search(probe.astype(np.int64))
+            np.testing.assert_array_equal(got, np.searchsorted(a, probe, side="left"))
+
+    @NEEDS_NUMBA
     @pytest.mark.parametrize("changes", [1, 3, 17, 40, 400])
     def test_compiled_fold_is_the_reference_fold(self, changes):
         # the block copies overrun runs of every length (a run of 1, runs of
