@@ -83,6 +83,7 @@ nav:
       - Configuration: configuration.md
       - Results: results.md
       - Reliability: reliability.md
+      - Speed: performance.md
       - Architecture: architecture.md
   - API reference:
       - Overview: api/index.md

@@ -25,6 +25,9 @@ policy (``policy=None``), defaults otherwise, iterated for batches of
 Random AGVs often reach their targets early, so some AGVEnv world resets at almost
 every step; ``--lockstep`` (``terminate_on_completion=False``, as the trainer runs)
 makes every world end at step 25, all at once.
+``agv_unchecked`` in ``--envs`` is AGVEnv with ``validate_actions=False`` (no
+check of the actions, and no host read for it: for policies whose outputs are
+trusted), beside the default one.
 ``--warehouse`` builds AGVEnv from the ``env=warehouse_N`` preset of each
 ``--agents`` count N (``conf/env/warehouse_N.yaml``: a layout, lifelong tasks, the
 local observation), beside VMAS ``navigation`` with N agents, and adds AGVEnv's
@@ -58,7 +61,7 @@ from torchrl.envs.utils import step_mdp
 
 from agv_torchrl.envs import AGVEnv
 
-ENVS = ("agv", "vmas", "mpe2", "agv_before")
+ENVS = ("agv", "vmas", "mpe2", "agv_before", "agv_unchecked")
 
 
 def _synchronize() -> None:
@@ -145,12 +148,14 @@ def make_agv(
     *,
     lockstep: bool = False,
     before: bool = False,
+    unchecked: bool = False,
     device: str = "cpu",
 ):
     env = AGVEnv(
         num_envs=num_envs,
         n_agents=n_agents,
         terminate_on_completion=not lockstep,
+        validate_actions=not unchecked,
         draw_ahead=not before,
         seed=0,
         device=device,
@@ -224,7 +229,8 @@ def main() -> None:
         default=["agv", "vmas", "mpe2"],
         choices=ENVS,
         help="agv_before: AGVEnv's earlier reset path (draw_ahead=False, TorchRL's "
-        "generic maybe_reset), the same-process baseline of the reset and collector paths",
+        "generic maybe_reset), the same-process baseline of the reset and collector paths; "
+        "agv_unchecked: AGVEnv(validate_actions=False), for trusted actions",
     )
     parser.add_argument("--min-time", type=float, default=0.5)
     parser.add_argument("--repeats", type=int, default=3)
@@ -256,6 +262,8 @@ def main() -> None:
         header += " | AGV / VMAS"
     if {"agv", "agv_before"} <= set(args.envs):
         header += " | AGV / before"
+    if {"agv", "agv_unchecked"} <= set(args.envs):
+        header += " | unchecked / AGV"
     if args.warehouse:
         header += " | AGV AGV-steps/s | AGV bytes/world"
     print(header + " |")
@@ -266,7 +274,7 @@ def main() -> None:
             runs = {}
             episodes = args.with_reset or args.collector  # 25-step episodes, auto-reset
             for name in args.envs:
-                if name in ("agv", "agv_before", "vmas"):
+                if name in ("agv", "agv_before", "agv_unchecked", "vmas"):
                     if name == "vmas":
                         env = make_vmas(num_envs, n_agents, 25 if episodes else None, args.device)
                     elif args.warehouse and name == "agv":
@@ -274,12 +282,12 @@ def main() -> None:
                         step = env.step(env.rand_action(env.reset()))
                         per_world = step.bytes() / num_envs
                     else:
-                        before = name == "agv_before"
                         env = make_agv(
                             num_envs,
                             n_agents,
                             lockstep=args.lockstep,
-                            before=before,
+                            before=name == "agv_before",
+                            unchecked=name == "agv_unchecked",
                             device=args.device,
                         )
                     if args.collector:
@@ -296,6 +304,8 @@ def main() -> None:
                 cells.append(f"{rate['agv'] / rate['vmas']:.1f}x")
             if "agv" in rate and "agv_before" in rate:
                 cells.append(f"{rate['agv'] / rate['agv_before']:.2f}x")
+            if "agv" in rate and "agv_unchecked" in rate:
+                cells.append(f"{rate['agv_unchecked'] / rate['agv']:.2f}x")
             if args.warehouse:
                 cells.append(f"{rate['agv'] * n_agents:,.0f}" if "agv" in rate else "")
                 cells.append(f"{per_world:,.0f}")
