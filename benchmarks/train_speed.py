@@ -1,11 +1,14 @@
 """Training speed: where the time of a run goes, and what a full run costs.
 
-Runs the default trainer (dual AGV, MADDPG-per, the paper's hyperparameters) for
-a short budget with learning from the first batch, reads the trainer's own
-timings (collection, buffer sampling, learning, priority updates, evaluation)
-and reports per-frame and per-update costs, plus the projected wall time of the
-30000-episode run (about 7250 updates of batch 1024 over 750000 frames) from those
-costs. ``--full`` runs the 30000 episodes instead and reports the measured time.
+Runs the default trainer (``agv-train`` with no overrides but the budget) for a
+short budget with learning from the first batch, reads the trainer's own timings
+(collection, buffer sampling, learning, priority updates, evaluation) and
+reports per-frame and per-update costs, plus the projected wall time, from those
+costs, of a default run at its own budget (``train.episodes`` of
+``conf/config.yaml``) and at the issue's 30000 episodes, each with the updates
+the trainer would do (one per ``train.update_every`` transitions once
+``train.start_after`` are collected). ``--full`` runs the 30000 episodes instead
+and reports the measured time.
 
     python benchmarks/train_speed.py               # ~1-2 minutes
     python benchmarks/train_speed.py --full        # the whole 30000-episode run
@@ -81,9 +84,14 @@ def main() -> None:
     frames, updates = summary["frames"], summary["updates"]
     per_frame = t["collect"] / frames
     per_update = (t["sample"] + t["learn"]) / updates
-    full_frames, full_updates = 30_000 * 25, (30_000 * 25 - 25 * 1024) // 100
     eval_cost = t.get("evaluate", 0.0) / max(1, episodes // 1000)
-    projected = full_frames * per_frame + full_updates * per_update + 30 * eval_cost
+    default = compose_config([f"algo={args.algo}"])  # the schedule the projections follow
+
+    def projected(run_episodes: int) -> float:
+        run_frames, run_updates = default_schedule(default, run_episodes)
+        evaluations = run_episodes // default.eval.interval if default.eval.interval else 0
+        return run_frames * per_frame + run_updates * per_update + evaluations * eval_cost
+
     report = {
         "command": "python benchmarks/train_speed.py" + (" --full" if args.full else ""),
         "threads": args.threads,
@@ -97,9 +105,34 @@ def main() -> None:
         "learn_ms_per_update": round(1e3 * (t["learn"] - t["priority"]) / updates, 2),
         "priority_ms_per_update": round(1e3 * t["priority"] / updates, 2),
         "training_fps": round(frames / t["total"], 1),
-        "projected_30000_episode_run_s": round(projected, 1),
+        "default_run_episodes": default.train.episodes,
+        "projected_default_run_s": round(projected(default.train.episodes), 1),
+        "projected_30000_episode_run_s": round(projected(30_000), 1),
     }
     print(json.dumps(report, indent=1))
+
+
+def default_schedule(cfg, episodes: int) -> tuple[int, int]:
+    """The frames and updates of a run of ``episodes`` under ``cfg``'s schedule.
+
+    As the trainer counts them: batches of one episode per world; once
+    ``train.start_after`` transitions are in, each batch owes its transitions,
+    paid one update per ``train.update_every``.
+
+    Examples:
+        >>> cfg = compose_config([])
+        >>> default_schedule(cfg, 12000)  # one update per 50 transitions, episodes 1001-12000
+        (300000, 5500)
+    """
+    per_batch = cfg.train.num_envs * cfg.env.max_steps
+    frames = updates = pending = 0
+    for _ in range(episodes // cfg.train.num_envs):
+        frames += per_batch
+        if frames >= cfg.train.start_after:
+            pending += per_batch
+            updates += pending // cfg.train.update_every
+            pending %= cfg.train.update_every
+    return frames, updates
 
 
 def _timed_run(code: Path, overrides: list[str], threads: int, out: Path) -> dict:
