@@ -28,6 +28,10 @@ makes every world end at step 25, all at once.
 ``agv_unchecked`` in ``--envs`` is AGVEnv with ``validate_actions=False`` (no
 check of the actions, and no host read for it: for policies whose outputs are
 trusted), beside the default one.
+``agv_physics`` in ``--envs`` times AGVEnv's own ``_step`` alone, called again and
+again on one random action: no TorchRL ``step``, no ``rand_action``, no reset, no
+``step_mdp``. No path through TorchRL can be faster, so ``physics / VMAS`` is the
+ceiling of the ``AGV / VMAS`` ratio on every path at that size.
 ``--warehouse`` builds AGVEnv from the ``env=warehouse_N`` preset of each
 ``--agents`` count N (``conf/env/warehouse_N.yaml``: a layout, lifelong tasks, the
 local observation), beside VMAS ``navigation`` with N agents, and adds AGVEnv's
@@ -61,7 +65,7 @@ from torchrl.envs.utils import step_mdp
 
 from agv_torchrl.envs import AGVEnv
 
-ENVS = ("agv", "vmas", "mpe2", "agv_before", "agv_unchecked")
+ENVS = ("agv", "vmas", "mpe2", "agv_before", "agv_unchecked", "agv_physics")
 
 
 def _synchronize() -> None:
@@ -119,6 +123,19 @@ def torchrl_runner(env, *, with_reset: bool) -> Callable[[int], int]:
             else:
                 td = step_mdp(env.step(td))
         state["td"] = td
+        return steps * worlds
+
+    return run
+
+
+def physics_runner(env) -> Callable[[int], int]:
+    """AGVEnv's ``_step`` alone, on one fixed random action (the worlds run on past their end)."""
+    td = env.rand_action(env.reset())
+    worlds = env.batch_size.numel()
+
+    def run(steps: int) -> int:
+        for _ in range(steps):
+            env._step(td)
         return steps * worlds
 
     return run
@@ -230,7 +247,8 @@ def main() -> None:
         choices=ENVS,
         help="agv_before: AGVEnv's earlier reset path (draw_ahead=False, TorchRL's "
         "generic maybe_reset), the same-process baseline of the reset and collector paths; "
-        "agv_unchecked: AGVEnv(validate_actions=False), for trusted actions",
+        "agv_unchecked: AGVEnv(validate_actions=False), for trusted actions; "
+        "agv_physics: AGVEnv's _step alone (the ceiling of every TorchRL path)",
     )
     parser.add_argument("--min-time", type=float, default=0.5)
     parser.add_argument("--repeats", type=int, default=3)
@@ -264,6 +282,8 @@ def main() -> None:
         header += " | AGV / before"
     if {"agv", "agv_unchecked"} <= set(args.envs):
         header += " | unchecked / AGV"
+    if {"agv_physics", "vmas"} <= set(args.envs):
+        header += " | physics / VMAS"
     if args.warehouse:
         header += " | AGV AGV-steps/s | AGV bytes/world"
     print(header + " |")
@@ -274,7 +294,11 @@ def main() -> None:
             runs = {}
             episodes = args.with_reset or args.collector  # 25-step episodes, auto-reset
             for name in args.envs:
-                if name in ("agv", "agv_before", "agv_unchecked", "vmas"):
+                if name == "agv_physics":
+                    runs[name] = physics_runner(
+                        make_agv(num_envs, n_agents, lockstep=args.lockstep, device=args.device)
+                    )
+                elif name in ("agv", "agv_before", "agv_unchecked", "vmas"):
                     if name == "vmas":
                         env = make_vmas(num_envs, n_agents, 25 if episodes else None, args.device)
                     elif args.warehouse and name == "agv":
@@ -306,6 +330,8 @@ def main() -> None:
                 cells.append(f"{rate['agv'] / rate['agv_before']:.2f}x")
             if "agv" in rate and "agv_unchecked" in rate:
                 cells.append(f"{rate['agv_unchecked'] / rate['agv']:.2f}x")
+            if "agv_physics" in rate and "vmas" in rate:
+                cells.append(f"{rate['agv_physics'] / rate['vmas']:.1f}x")
             if args.warehouse:
                 cells.append(f"{rate['agv'] * n_agents:,.0f}" if "agv" in rate else "")
                 cells.append(f"{per_world:,.0f}")

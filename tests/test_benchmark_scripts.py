@@ -3,6 +3,8 @@
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 from agv_torchrl.training import Trainer
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -22,3 +24,52 @@ def test_train_speeds_projection_counts_the_updates_the_trainer_does(tiny_config
     frames, updates = _script("train_speed").default_schedule(cfg, cfg.train.episodes)
     assert (frames, updates) == (summary["frames"], summary["updates"])
     assert updates == 6  # batches 2 and 3: 100 + 110 transitions, 30 per update
+
+
+def test_update_floors_plain_losses_are_the_trainers_losses(tmp_path):
+    """The plain-torch update of update_floor.py computes what the default loss computes."""
+    import torch
+
+    from agv_torchrl.config import compose_config
+
+    floor = _script("update_floor")
+    cfg = compose_config(
+        ["train.num_envs=4", "train.batch_size=64", "buffer.capacity=2000", "logger=none"]
+    )
+    trainer = Trainer(cfg, tmp_path)
+    batches = iter(trainer.collector)
+    while len(trainer.buffer) < 200:
+        trainer._ingest(next(batches))
+    for _ in range(3):  # the target networks move away from the online ones
+        trainer._learn(trainer.buffer.sample())
+    batch = trainer.buffer.sample()
+    params = [
+        p for o in (trainer.optim_critic, trainer.optim_actor) for p in o.param_groups[0]["params"]
+    ]
+
+    def losses_and_grads(compute):
+        for p in params:
+            p.grad = None
+        torch.manual_seed(7)  # the same Gumbel noise for both
+        loss_value, loss_actor = compute()
+        (loss_value + loss_actor).backward()
+        return loss_value.detach(), loss_actor.detach(), [p.grad.clone() for p in params]
+
+    def trainers():
+        out = trainer.loss(batch.clone())
+        return out["loss_value"], out["loss_actor"]
+
+    def plain():
+        return floor.plain_losses(
+            trainer.loss, batch.clone(), gamma=cfg.algo.gamma, temperature=cfg.algo.temperature
+        )
+
+    want, got = losses_and_grads(trainers), losses_and_grads(plain)
+    torch.testing.assert_close(got[0], want[0])
+    torch.testing.assert_close(got[1], want[1])
+    for g, w in zip(got[2], want[2], strict=True):
+        torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-6)
+    # a loss it does not write out is refused
+    trainer.loss.actor_update = "joint"
+    with pytest.raises(ValueError, match="actor_update"):
+        floor._check_default_loss(trainer.loss)
