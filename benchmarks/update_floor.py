@@ -149,14 +149,16 @@ def main() -> None:
         trainer._ingest(next(batches))
     batch = trainer.buffer.sample()
     optims = (trainer.optim_critic, trainer.optim_actor)
-    pairs = list(
-        zip(
-            trainer.target_updater._sources.values(True, True),
-            trainer.target_updater._targets.values(True, True),
-            strict=True,
+    loss = trainer.loss
+    pairs = [  # (online, target) parameters, as TorchRL's SoftUpdate pairs them
+        pair
+        for online, target in (
+            (loss.actor_network_params, loss.target_actor_network_params),
+            (loss.value_network_params, loss.target_value_network_params),
         )
-    )
-    tau = cfg.algo.tau
+        for pair in zip(online.values(True, True), target.values(True, True), strict=True)
+    ]
+    step_size = 1 - trainer.target_updater.eps  # SoftUpdate's lerp weight
 
     def step(loss_value: torch.Tensor, loss_actor: torch.Tensor, soft_update) -> None:
         for optim in optims:
@@ -174,12 +176,10 @@ def main() -> None:
     def plain_soft_update() -> None:
         with torch.no_grad():
             for source, target in pairs:
-                target.lerp_(source, tau)
+                target.lerp_(source, step_size)
 
     def plain(batch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        return plain_losses(
-            trainer.loss, batch, gamma=cfg.algo.gamma, temperature=cfg.algo.temperature
-        )
+        return plain_losses(loss, batch, gamma=cfg.algo.gamma, temperature=cfg.algo.temperature)
 
     runs = {
         "trainer": trainer_update,
