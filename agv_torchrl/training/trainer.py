@@ -60,13 +60,23 @@ log = logging.getLogger(__name__)
 
 #: the periodic evaluation's worlds are simulated this many at a time at most
 PERIODIC_EVAL_WORLDS = 500
-#: what stays out of the replay buffer: ground truth, obstacle positions, collector ids
+#: what stays out of the replay buffer, as no update reads it: the ground truth, the
+#: obstacle positions, the collector's ids, the logits the actor acted on (the losses run
+#: the actor again) and the world-level flags (the value targets read the per-AGV ones
+#: that ``flatten_batch`` writes). Each stored entry is one more gather per sample.
 UNREPLAYED_KEYS = (
     ("agents", "info"),
     ("next", "agents", "info"),
     "obstacles",
     ("next", "obstacles"),
     "collector",
+    ("agents", "logits"),
+    "done",
+    "terminated",
+    "truncated",
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
 )
 
 
@@ -111,7 +121,7 @@ def check_memory(cfg: Config, env: AGVEnv) -> None:
     """Refuses a run whose replay storage and collection batch would not fit in memory.
 
     Estimated before anything is allocated, from one step of ``env``: the
-    storage holds ``buffer.capacity`` transitions (without the ground truth),
+    storage holds ``buffer.capacity`` transitions (without :data:`UNREPLAYED_KEYS`),
     and one batch of ``train.num_envs * max_steps`` steps is held twice while
     it is stored.
     """

@@ -17,6 +17,19 @@ class TestGumbelOneHotCategorical:
         (sample * torch.arange(10.0)).sum().backward()
         assert logits.grad is not None and logits.grad.abs().sum() > 0
 
+    def test_one_hots_are_torchs(self):
+        logits = torch.randn(64, 3, 10, generator=torch.Generator().manual_seed(0))
+        logits[0, 0] = 0.0  # ties: the first maximum, as argmax picks it
+        want = torch.nn.functional.one_hot(logits.argmax(-1), 10).to(logits.dtype)
+        d = GumbelOneHotCategorical(logits=logits)
+        assert torch.equal(d.mode, want)
+        torch.manual_seed(3)
+        sample = d.rsample()
+        torch.manual_seed(3)
+        gumbel = -torch.empty_like(d.logits).exponential_().log()
+        soft = torch.softmax(d.logits + gumbel, dim=-1)
+        assert torch.equal(sample, torch.nn.functional.one_hot(soft.argmax(-1), 10).to(soft.dtype))
+
     def test_sampling_follows_the_softmax(self):
         torch.manual_seed(0)
         logits = torch.tensor([2.0, 0.0, -1.0])

@@ -10,6 +10,7 @@ from agv_torchrl.training import (
     NonFiniteLossError,
     Trainer,
 )
+from agv_torchrl.training.trainer import UNREPLAYED_KEYS
 
 ALGOS = {
     "ddpg": {"centralised": False},
@@ -75,7 +76,6 @@ class TestTrainer:
         trainer.train()
         stored = trainer.buffer.storage.get(torch.arange(len(trainer.buffer)))
         ended = stored["next", "agents", "terminated"][..., 0]  # [N, n]
-        assert not stored["next", "terminated"].any()  # the trainer's worlds run in lockstep
         assert ended.any()  # random early actions collide
         assert (ended[:, 0] != ended[:, 1]).any()  # one AGV's end is not the other's
         # a transition of an ended AGV earns nothing
@@ -85,6 +85,17 @@ class TestTrainer:
             ]
             == 0
         ).all()
+
+    def test_the_buffer_holds_only_what_the_updates_read(self, tiny_config, tmp_path):
+        trainer = Trainer(tiny_config(), tmp_path)
+        assert trainer.train()["updates"] > 0
+        stored = trainer.buffer[:].keys(True, True)
+        dropped = [key if isinstance(key, tuple) else (key,) for key in UNREPLAYED_KEYS]
+        for key in stored:
+            key = key if isinstance(key, tuple) else (key,)
+            assert not any(key[: len(d)] == d for d in dropped), key
+        for key in (("agents", "observation"), ("next", "agents", "terminated")):
+            assert key in stored
 
     def test_non_finite_loss_stops_and_keeps_the_checkpoint(self, tiny_config, tmp_path):
         trainer = Trainer(tiny_config(train={"episodes": 16}), tmp_path)
