@@ -4,7 +4,9 @@ import importlib.util
 from pathlib import Path
 
 import pytest
+import torch
 
+from agv_torchrl.config import compose_config
 from agv_torchrl.training import Trainer
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -28,10 +30,6 @@ def test_train_speeds_projection_counts_the_updates_the_trainer_does(tiny_config
 
 def test_update_floors_plain_losses_are_the_trainers_losses(tmp_path):
     """The plain-torch update of update_floor.py computes what the default loss computes."""
-    import torch
-
-    from agv_torchrl.config import compose_config
-
     floor = _script("update_floor")
     cfg = compose_config(
         ["train.num_envs=4", "train.batch_size=64", "buffer.capacity=2000", "logger=none"]
