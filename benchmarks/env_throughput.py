@@ -294,9 +294,13 @@ def main() -> None:
             runs = {}
             episodes = args.with_reset or args.collector  # 25-step episodes, auto-reset
             for name in args.envs:
-                if name == "agv_physics":
+                if name == "agv_physics":  # the same world as the "agv" column
                     runs[name] = physics_runner(
-                        make_agv(num_envs, n_agents, lockstep=args.lockstep, device=args.device)
+                        make_warehouse(num_envs, n_agents, args.device)
+                        if args.warehouse
+                        else make_agv(
+                            num_envs, n_agents, lockstep=args.lockstep, device=args.device
+                        )
                     )
                 elif name in ("agv", "agv_before", "agv_unchecked", "vmas"):
                     if name == "vmas":

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase
 
 from agv_torchrl.config import compose_config
+from agv_torchrl.modules import GumbelOneHotCategorical
 from agv_torchrl.objectives import MADDPGLoss
 from agv_torchrl.training import Trainer
 
@@ -57,12 +58,8 @@ def _mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor) -> to
 
 
 def _gumbel_one_hot(logits: torch.Tensor, temperature: float) -> torch.Tensor:
-    """``GumbelOneHotCategorical(logits).rsample()``: the same draws and operations."""
-    logits = logits - logits.logsumexp(-1, keepdim=True)  # torch's Categorical normalises
-    gumbel = -torch.empty_like(logits).exponential_().log()
-    soft = torch.softmax((logits + gumbel) / temperature, dim=-1)
-    hard = F.one_hot(soft.argmax(-1), soft.shape[-1]).to(soft.dtype)
-    return hard + (soft - soft.detach())
+    """The actor's sample: the package's distribution itself, without ProbabilisticActor."""
+    return GumbelOneHotCategorical(logits=logits, temperature=temperature).rsample()
 
 
 def _check_default_loss(loss: MADDPGLoss) -> None:

@@ -73,6 +73,8 @@ class TestTrainer:
     def test_terminate_ends_each_agvs_value_target_on_its_own(self, tiny_config, tmp_path):
         cfg = tiny_config(env={"n_agents": 2, "collision_response": "terminate"})
         trainer = Trainer(cfg, tmp_path)
+        # the trainer's worlds run in lockstep (the world-level flags are not stored)
+        assert not next(iter(trainer.collector))["next", "terminated"].any()
         trainer.train()
         stored = trainer.buffer.storage.get(torch.arange(len(trainer.buffer)))
         ended = stored["next", "agents", "terminated"][..., 0]  # [N, n]
