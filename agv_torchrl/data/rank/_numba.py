@@ -404,13 +404,16 @@ if _numba is not None:
         unsigned indices (no negative-index checks: the copy loop vectorises);
         and a break writes ``recent[j]`` whatever its kind (a skipped stale
         entry's write is overwritten by what comes next). Returns the new fence
-        ``buf[16 b + 15]``.
+        ``buf[16 b + 15]``, picked up as the runs and recent entries are
+        written (a strided pass over the output afterwards would read half of
+        its cache lines again: ~0.2 ms of a ~1.4 ms fold at 1e6).
         """
         ns, nd, m = len(sorted_), len(stale), len(recent)
         n_valid = ns - nd
         block, ns_u = np.uint64(16), np.uint64(ns)  # unsigned against unsigned (not float)
         end = np.int64(1) << 62
         fill = recent[m - 1] if m else np.int64(0)
+        fence = np.empty(n_out // 16, np.int64)
         q, d, j = 0, 0, 0
         while True:
             qs = np.int64(stale[d]) - d if d < nd else end
@@ -426,16 +429,24 @@ if _numba is not None:
             else:  # a block could read past the sorted array
                 for i in range(cnt):
                     buf[dst + i] = sorted_[src + i]
+            # the run's fence entries (output positions 16 b + 15), final once copied
+            f = dst | np.uint64(15)
+            while f < dst + cnt:
+                fence[f >> np.uint64(4)] = sorted_[src + f - dst]
+                f += block
             q = nxt
             if qs == end and qr == end:
                 break
             is_recent = qr <= qs
-            buf[q + j] = recent[j] if j < m else fill
+            p = q + j
+            buf[p] = recent[j] if j < m else fill
+            if is_recent and p & 15 == 15:  # (a stale break's write is not final)
+                fence[p >> 4] = recent[j]
             j += is_recent
             d += 1 - is_recent
         for i in range(m):
             slot[recent[i] & _NB_SLOT_MASK] = recent[i]
-        return buf[15:n_out:16].copy()
+        return fence
 
     @_njit
     def _nb_cdf(k, table, k0, const, alpha, b):  # pragma: no cover - compiled
