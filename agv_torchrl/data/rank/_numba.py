@@ -413,7 +413,8 @@ if _numba is not None:
         block, ns_u = np.uint64(16), np.uint64(ns)  # unsigned against unsigned (not float)
         end = np.int64(1) << 62
         fill = recent[m - 1] if m else np.int64(0)
-        fence = np.empty(n_out // 16, np.int64)
+        nf = n_out // 16
+        fence = np.empty(nf + 1, np.int64)  # + a spare entry for the breaks' writes
         q, d, j = 0, 0, 0
         while True:
             qs = np.int64(stale[d]) - d if d < nd else end
@@ -439,14 +440,16 @@ if _numba is not None:
                 break
             is_recent = qr <= qs
             p = q + j
-            buf[p] = recent[j] if j < m else fill
-            if is_recent and p & 15 == 15:  # (a stale break's write is not final)
-                fence[p >> 4] = recent[j]
+            x = recent[j] if j < m else fill
+            buf[p] = x
+            # without a branch: the spare entry unless p is a fence position (a
+            # stale break's entry is rewritten, fence included, by what comes next)
+            fence[p >> 4 if p & 15 == 15 else nf] = x
             j += is_recent
             d += 1 - is_recent
         for i in range(m):
             slot[recent[i] & _NB_SLOT_MASK] = recent[i]
-        return fence
+        return fence[:nf]
 
     @_njit
     def _nb_cdf(k, table, k0, const, alpha, b):  # pragma: no cover - compiled
