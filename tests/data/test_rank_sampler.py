@@ -23,7 +23,9 @@ from torchrl.data.replay_buffers.scheduler import LinearScheduler
 from agv_torchrl.data import RankPrioritizedSampler, rank
 from agv_torchrl.data.rank import HAVE_NUMBA
 from agv_torchrl.data.rank._numba import NumbaRankLaw
+from agv_torchrl.data.rank.inputs import priority_values
 from agv_torchrl.data.rank.law import _RankLaw
+from agv_torchrl.data.reductions import reduce_per_agent
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "replay.md"
 
@@ -709,6 +711,20 @@ class TestRankPrioritizedSampler:
             )
         torch.testing.assert_close(sampler.probabilities(), before)
         assert sampler.default_priority == default  # not raised to the refused value
+
+    @pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")
+    def test_the_fast_paths_of_the_priority_values_are_the_general_one(self):
+        # a float32 [n] host tensor and an in-range float skip the general
+        # conversion: the same float64 values, and beyond float32 still inf
+        values = torch.tensor([0.0, -0.0, 1e-30, 0.3, 3.4e38, float("nan")])
+        reduce = lambda p: reduce_per_agent(p, "max")  # noqa: E731 (not called for [n])
+        fast = priority_values(values, 6, reduce)
+        general = priority_values(values.clone().requires_grad_(), 6, reduce)
+        np.testing.assert_array_equal(fast, general)
+        assert fast.dtype == np.float64 and np.signbit(fast[1])
+        for number in (0.7, 3.4e38, 3.5e38, -1e39, float("nan")):
+            got = priority_values(number, 3, reduce)
+            np.testing.assert_array_equal(got, np.float64(np.float32(number)).repeat(3))
 
     def test_bad_index_and_shapes(self):
         sampler = RankPrioritizedSampler(5)

@@ -9,6 +9,8 @@ import numpy as np
 import torch
 from torchrl.data.replay_buffers.storages import Storage
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 
 def flat_index(index: Any, storage: Storage | None) -> np.ndarray:
     """``index`` as a flat int64 numpy array of slots (-1: no write), see ``update_priority``."""
@@ -52,8 +54,22 @@ def priority_values(
     """``priority`` as ``n`` float64 values: a number is repeated, ``[n, ...]`` is reduced."""
     if type(priority) is float:
         # the writer's default priority; as torch.as_tensor would read it (float32)
-        with np.errstate(over="ignore"):  # beyond float32: inf, refused by the checks
-            return np.full(n, np.float32(priority), dtype=np.float64)
+        if abs(priority) <= _FLOAT32_MAX:  # (the usual case: no overflow to silence)
+            single = np.float32(priority)
+        else:
+            with np.errstate(over="ignore"):  # beyond float32: inf (NaN stays), refused later
+                single = np.float32(priority)
+        return np.full(n, single, dtype=np.float64)
+    if (
+        type(priority) is torch.Tensor
+        and priority.dtype == torch.float32
+        and priority.shape == (n,)
+        and priority.device.type == "cpu"
+        and not priority.requires_grad
+    ):
+        return priority.numpy().astype(
+            np.float64
+        )  # what a loss hands over: float32 [n] on the host
     # numbers and arrays become host tensors (the values go to numpy); tensors stay put
     p = priority if isinstance(priority, torch.Tensor) else torch.as_tensor(priority, device="cpu")
     p = p.detach()

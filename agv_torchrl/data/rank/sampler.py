@@ -500,7 +500,7 @@ class RankPrioritizedSampler(PrioritizedSampler):
             u = torch.rand(n, dtype=torch.float64)
         else:
             u = torch.rand(n, dtype=torch.float64, generator=gen, device=gen.device)
-        return u.cpu().numpy()
+        return (u if u.device.type == "cpu" else u.cpu()).numpy()
 
     def _permutation(self, n: int) -> np.ndarray:
         gen = self._rng
