@@ -71,3 +71,19 @@ def test_update_floors_plain_losses_are_the_trainers_losses(tmp_path):
     trainer.loss.actor_update = "joint"
     with pytest.raises(ValueError, match="actor_update"):
         floor._check_default_loss(trainer.loss)
+
+
+def test_buffer_reads_compares_storages_that_hold_the_same_rows():
+    reads = _script("buffer_reads")
+    rows = reads.default_rows(["train.num_envs=3"])
+    assert ("agents", "observation") in rows.keys(True, True) and rows.ndim == 1
+    storages = reads.filled_storages(rows, 2 * rows.shape[0] + 5)  # repeated, cut
+    index = torch.tensor([0, rows.shape[0], 2 * rows.shape[0] + 4, 1])
+    reads.check_same_reads(storages, index)
+    times = reads.measure(storages, batch=8, rounds=2, per_round=2, seed=0)
+    assert {name: len(t) for name, t in times.items()} == {name: 4 for name in storages}
+    # a storage that reads other values is caught
+    lazy = storages["LazyTensorStorage (TorchRL)"]
+    lazy._storage["agents", "observation"][1] += 1.0
+    with pytest.raises(AssertionError, match="observation"):
+        reads.check_same_reads(storages, index)

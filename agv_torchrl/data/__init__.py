@@ -3,6 +3,7 @@
 from agv_torchrl.data.buffers import (
     REDUCTIONS,
     SAMPLERS,
+    GatherTensorStorage,
     PerAgentReplayBuffer,
     make_replay_buffer,
 )
@@ -11,6 +12,7 @@ from agv_torchrl.data.reductions import reduce_per_agent
 
 __all__ = [
     "REDUCTIONS",
+    "GatherTensorStorage",
     "PerAgentReplayBuffer",
     "RankPrioritizedSampler",
     "SAMPLERS",

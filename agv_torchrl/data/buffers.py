@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import (
     LazyTensorStorage,
@@ -22,9 +22,71 @@ from agv_torchrl.data.reductions import (
     reduce_per_agent,
 )
 
-__all__ = ["REDUCTIONS", "SAMPLERS", "PerAgentReplayBuffer", "make_replay_buffer"]
+__all__ = [
+    "REDUCTIONS",
+    "SAMPLERS",
+    "GatherTensorStorage",
+    "PerAgentReplayBuffer",
+    "make_replay_buffer",
+]
 
 SAMPLERS = ("uniform", "rank", "proportional")
+
+
+class GatherTensorStorage(LazyTensorStorage):
+    """A ``LazyTensorStorage`` that reads a batch of rows with ``index_select``.
+
+    A sample reads each stored entry at 1024 random rows. TorchRL's storage
+    indexes its tensordict with the index tensor (advanced indexing, element
+    by element); for a flat ``int64`` index this storage gathers every leaf's
+    rows with ``Tensor.index_select(0, index)`` instead (row copies): the same
+    values, about 5 times faster for ``[N, 2, 34]`` observations on the CPU
+    (``benchmarks/RESULTS.md``). Negative indices count from the end of the
+    filled part, as in indexing. Other indices (ints, slices, tuples, multi-
+    dimensional storages) and storages holding non-tensor entries go through
+    ``LazyTensorStorage.get``. It takes ``LazyTensorStorage``'s arguments
+    (``max_size``, ``device``...) and writes the same files.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> storage = GatherTensorStorage(8)
+        >>> storage.set(torch.arange(5), TensorDict({"obs": torch.arange(10.0).view(5, 2)}, [5]))
+        >>> storage.get(torch.tensor([4, 0, -1]))["obs"].tolist()
+        [[8.0, 9.0], [0.0, 1.0], [8.0, 9.0]]
+    """
+
+    # (the stored tensordict last checked, whether its leaves are all plain tensors)
+    _checked: tuple[Any, bool] = (None, False)
+
+    def get(self, index: Any) -> Any:
+        if not (
+            type(index) is torch.Tensor
+            and index.ndim == 1
+            and index.dtype == torch.int64
+            and self.initialized
+            and self.ndim == 1
+            and self._gatherable()
+        ):
+            return super().get(index)
+        storage = self._storage
+        filled = self._len_along_dim0
+        if not self._is_full:
+            storage = storage[:filled]
+        index = index.to(storage.device, non_blocking=True)
+        index = torch.where(index < 0, index + filled, index)
+        return storage.apply(lambda leaf: leaf.index_select(0, index), batch_size=index.shape)
+
+    def _gatherable(self) -> bool:
+        storage = self._storage
+        if self._checked[0] is not storage:
+            # (non-tensor entries are no leaves to ``apply``: they would be dropped)
+            plain = type(storage) is TensorDict and all(
+                type(value) in (torch.Tensor, TensorDict)
+                for value in storage.values(include_nested=True, leaves_only=False)
+            )
+            self._checked = (storage, plain)
+        return self._checked[1]
 
 
 class PerAgentReplayBuffer(TensorDictReplayBuffer):
@@ -105,7 +167,7 @@ def make_replay_buffer(
     device: torch.device | str = "cpu",
     generator: torch.Generator | None = None,
 ) -> PerAgentReplayBuffer:
-    """A :class:`PerAgentReplayBuffer` over a ``LazyTensorStorage`` with the chosen sampler.
+    """A :class:`PerAgentReplayBuffer` over a :class:`GatherTensorStorage` with the chosen sampler.
 
     Args:
         sampler: ``"uniform"`` (``RandomSampler``), ``"rank"``
@@ -155,7 +217,7 @@ def make_replay_buffer(
         chosen = PrioritizedSampler(capacity, alpha=alpha, beta=beta, eps=eps, reduction=reduction)
     return PerAgentReplayBuffer(
         reduction=reduction,
-        storage=LazyTensorStorage(capacity, device=device),
+        storage=GatherTensorStorage(capacity, device=device),
         sampler=chosen,
         batch_size=batch_size,
         priority_key=priority_key,

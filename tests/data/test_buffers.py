@@ -5,12 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from tensordict import TensorDict
-from torchrl.data import PrioritizedSampler, RandomSampler, TensorDictReplayBuffer
+from tensordict import NonTensorStack, TensorDict
+from torchrl.data import (
+    LazyTensorStorage,
+    PrioritizedSampler,
+    RandomSampler,
+    TensorDictReplayBuffer,
+)
 
 import agv_torchrl.data as data
 from agv_torchrl import config
 from agv_torchrl.data import (
+    GatherTensorStorage,
     PerAgentReplayBuffer,
     RankPrioritizedSampler,
     buffers,
@@ -230,3 +236,77 @@ class TestMakeReplayBuffer:
             assert isinstance(rb.sampler, PrioritizedSampler)
             rb.sampler.beta = 0.7
             assert rb.sampler.beta == pytest.approx(0.7)
+
+
+class TestGatherTensorStorage:
+    """The storage's row gathers read what TorchRL's indexing reads."""
+
+    @staticmethod
+    def pair(filled: int, capacity: int = 64) -> tuple[LazyTensorStorage, GatherTensorStorage]:
+        g = torch.Generator().manual_seed(filled)
+        rows = TensorDict(
+            {
+                "agents": TensorDict(
+                    {"observation": torch.randn(filled, 2, 5, generator=g)}, [filled, 2]
+                ),
+                "done": torch.rand(filled, 1, generator=g) < 0.5,
+                ("next", "reward"): torch.randn(filled, 2, 1, generator=g),
+                "step": torch.arange(filled),
+            },
+            [filled],
+        )
+        storages = LazyTensorStorage(capacity), GatherTensorStorage(capacity)
+        for storage in storages:
+            storage.set(torch.arange(filled), rows.clone())
+        return storages
+
+    @pytest.mark.parametrize("filled", [64, 40])  # full, and filled in part
+    def test_reads_the_rows_indexing_reads(self, filled):
+        reference, gather = self.pair(filled)
+        index = torch.tensor([0, filled - 1, 3, 3, -1, -filled, 7])
+        got, want = gather.get(index), reference.get(index)
+        assert got.batch_size == want.batch_size == torch.Size([7])
+        assert set(got.keys(True, True)) == set(want.keys(True, True))
+        for key in want.keys(True, True):
+            assert got[key].dtype == want[key].dtype
+            torch.testing.assert_close(got[key], want[key], rtol=0, atol=0)
+        assert got["step"].tolist() == [0, filled - 1, 3, 3, filled - 1, 0, 7]
+        # ints, slices and lists take TorchRL's path
+        assert gather.get(5)["step"].item() == 5
+        assert gather.get(slice(2, 4))["step"].tolist() == [2, 3]
+        assert gather.get([1, 2])["step"].tolist() == [1, 2]
+
+    def test_an_index_past_the_filled_part_is_an_error(self):
+        _, gather = self.pair(40)
+        with pytest.raises(IndexError):
+            gather.get(torch.tensor([1, 40]))
+        with pytest.raises(IndexError):
+            gather.get(torch.tensor([-41]))
+
+    def test_non_tensor_entries_take_torchrls_path(self):
+        storage = GatherTensorStorage(4)
+        rows = TensorDict({"obs": torch.arange(4.0)}, [4])
+        rows["label"] = NonTensorStack(*"abcd")
+        storage.set(torch.arange(4), rows)
+        got = storage.get(torch.tensor([2, 0]))
+        assert got["obs"].tolist() == [2.0, 0.0] and got["label"] == ["c", "a"]
+
+    def test_is_the_buffers_storage_and_samples_as_before(self):
+        gathering = make_replay_buffer(
+            "rank", capacity=64, batch_size=16, generator=torch.Generator().manual_seed(0)
+        )
+        assert isinstance(gathering.storage, GatherTensorStorage)
+        indexing = PerAgentReplayBuffer(
+            storage=LazyTensorStorage(64),
+            sampler=RankPrioritizedSampler(64),
+            batch_size=16,
+            priority_key=("agents", "td_error"),
+            generator=torch.Generator().manual_seed(0),
+        )
+        rows = self.pair(64)[0].get(torch.arange(64))
+        for rb in (gathering, indexing):
+            rb.extend(rows.clone())
+        for _ in range(3):
+            got, want = gathering.sample(), indexing.sample()
+            assert got["step"].tolist() == want["step"].tolist()
+            assert (got["agents", "observation"] == want["agents", "observation"]).all()
