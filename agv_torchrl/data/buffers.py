@@ -73,7 +73,7 @@ class GatherTensorStorage(LazyTensorStorage):
         filled = self._len_along_dim0
         if not self._is_full:
             storage = storage[:filled]
-        index = index.to(storage.device, non_blocking=True)
+        index = index.to(storage.device)
         index = torch.where(index < 0, index + filled, index)
         return storage.apply(lambda leaf: leaf.index_select(0, index), batch_size=index.shape)
 
