@@ -74,19 +74,34 @@ class GatherTensorStorage(LazyTensorStorage):
         if not self._is_full:
             storage = storage[:filled]
         index = index.to(storage.device)
-        index = torch.where(index < 0, index + filled, index)
-        return storage.apply(lambda leaf: leaf.index_select(0, index), batch_size=index.shape)
+        return _rows(storage, torch.where(index < 0, index + filled, index))
 
     def _gatherable(self) -> bool:
         storage = self._storage
         if self._checked[0] is not storage:
-            # (non-tensor entries are no leaves to ``apply``: they would be dropped)
-            plain = type(storage) is TensorDict and all(
-                type(value) in (torch.Tensor, TensorDict)
-                for value in storage.values(include_nested=True, leaves_only=False)
+            # plain tensors in plain tensordicts (no non-tensor entries, no dimension names)
+            plain = (
+                type(storage) is TensorDict
+                and not any(storage.names)
+                and all(
+                    type(value) in (torch.Tensor, TensorDict)
+                    for value in storage.values(include_nested=True, leaves_only=False)
+                )
             )
             self._checked = (storage, plain)
         return self._checked[1]
+
+
+def _rows(data: TensorDict, index: torch.Tensor) -> TensorDict:
+    """``data[index]`` for a flat index of valid rows, every tensor read with ``index_select``.
+
+    Nested tensordicts keep their own trailing batch dimensions (e.g. ``[B, n_agents]``).
+    """
+    out = {
+        key: value.index_select(0, index) if type(value) is torch.Tensor else _rows(value, index)
+        for key, value in data.items()
+    }
+    return TensorDict(out, batch_size=(index.shape[0], *data.batch_size[1:]), device=data.device)
 
 
 class PerAgentReplayBuffer(TensorDictReplayBuffer):

@@ -266,6 +266,7 @@ class TestGatherTensorStorage:
         index = torch.tensor([0, filled - 1, 3, 3, -1, -filled, 7])
         got, want = gather.get(index), reference.get(index)
         assert got.batch_size == want.batch_size == torch.Size([7])
+        assert got["agents"].batch_size == want["agents"].batch_size == torch.Size([7, 2])
         assert set(got.keys(True, True)) == set(want.keys(True, True))
         for key in want.keys(True, True):
             assert got[key].dtype == want[key].dtype

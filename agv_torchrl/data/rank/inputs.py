@@ -67,9 +67,8 @@ def priority_values(
         and priority.device.type == "cpu"
         and not priority.requires_grad
     ):
-        return priority.numpy().astype(
-            np.float64
-        )  # what a loss hands over: float32 [n] on the host
+        # what a loss hands over: float32 [n] on the host
+        return priority.numpy().astype(np.float64)
     # numbers and arrays become host tensors (the values go to numpy); tensors stay put
     p = priority if isinstance(priority, torch.Tensor) else torch.as_tensor(priority, device="cpu")
     p = p.detach()
