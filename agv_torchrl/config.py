@@ -579,19 +579,41 @@ def resumed_run_dir(resume: str | None, default: str) -> str:
     return str(path.parent if path.name == "checkpoints" else path)
 
 
-def hydra_subdir(resume: str | None) -> str | None:
-    """``hydra.output_subdir``: ``.hydra`` for a new run, none (``null``) for a resumed one.
+#: the files whose presence means a directory holds a run: ``training.run_dir.RUN_FILES``
+#: (``config`` may not import ``training``; a test keeps the two the same)
+_RUN_FILES = ("metrics.csv", "eval.json", "checkpoints")
+
+
+def hydra_subdir(resume: str | None, output_dir: str | None = None) -> str | None:
+    """``hydra.output_subdir``: ``.hydra`` for a new run, none (``null``) otherwise.
 
     A resumed run's directory already holds the ``.hydra/`` of the run as it
     was started; Hydra would replace it before ``agv-train`` knows whether
     there is anything left to train. ``agv-train`` records the resumed
     command's config there itself once it trains (see ``agv_torchrl.train``).
+    The same holds for a new run whose ``output_dir`` (``hydra.runtime.output_dir``,
+    set when the job starts) already holds a run (``metrics.csv``, ``eval.json``
+    or ``checkpoints/``, the files of :data:`agv_torchrl.training.run_dir.RUN_FILES`):
+    the trainer refuses that job, and the run there keeps its ``.hydra/``.
 
     Examples:
         >>> hydra_subdir(None), hydra_subdir("run/checkpoints/last.pt")
         ('.hydra', None)
+        >>> import tempfile, pathlib
+        >>> run = pathlib.Path(tempfile.mkdtemp())
+        >>> hydra_subdir(None, str(run))
+        '.hydra'
+        >>> (run / "metrics.csv").touch()
+        >>> print(hydra_subdir(None, str(run)))
+        None
     """
-    return ".hydra" if resume is None or str(resume) == "" else None
+    if resume is not None and str(resume) != "":
+        return None
+    if output_dir is not None and any(
+        (Path(str(output_dir)) / name).exists() for name in _RUN_FILES
+    ):
+        return None
+    return ".hydra"
 
 
 def config_from_dict(data: dict) -> Config:

@@ -41,9 +41,10 @@ hydra:
     # a new run: outputs/DATE/TIME_ALGO_ENV_seedS; a resumed one (resume=RUN/checkpoints/X.pt)
     # goes on in RUN, its log included (agv_run_dir: agv_torchrl/config.py::resumed_run_dir)
     dir: ${agv_run_dir:${resume},'outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}_${hydra.runtime.choices.algo}_${hydra.runtime.choices.env}_seed${seed}'}
-  # .hydra/ for a new run; a resumed run keeps the .hydra/ it has until agv-train trains
+  # .hydra/ for a new run; a resumed run keeps the .hydra/ it has until agv-train trains,
+  # and a multirun job whose directory holds a run (refused) leaves that run's .hydra/ alone
   # (agv_hydra_subdir: agv_torchrl/config.py::hydra_subdir)
-  output_subdir: ${agv_hydra_subdir:${resume}}
+  output_subdir: ${agv_hydra_subdir:${resume},${oc.select:hydra.runtime.output_dir,null}}
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     # one directory per job: ENV/ALGO/<the other overrides>, e.g. dual_agv/maddpg/buffer=rank,seed=0
@@ -52,8 +53,9 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        # budget and bookkeeping keys stay out of the name (env and algo are in the path)
-        exclude_keys: [env, algo, +experiment, experiment, logger, train.progress,
+        # budget and bookkeeping keys stay out of the name (env and algo are in the path);
+        # a multirun that sweeps one of them is refused (agv_torchrl/callbacks.py)
+        exclude_keys: [env, algo, experiment, logger, train.progress,
                        train.episodes, train.num_envs, train.batch_size, train.learning_starts,
                        eval.interval, eval.episodes, eval.final_episodes, buffer.capacity,
                        checkpoint.interval, hydra.launcher.n_jobs]

@@ -296,3 +296,51 @@ class TestSizesThatCannotFit:
     def test_a_fleet_too_large_for_memory_is_refused_before_allocating(self):
         with pytest.raises(ValueError, match=r"env.n_agents=1000000 AGVs .* GB available"):
             to_config(_compose("env.n_agents=1000000"))
+
+
+def test_the_config_knows_the_run_files_of_the_run_directory():
+    from agv_torchrl.config import _RUN_FILES
+    from agv_torchrl.training.run_dir import RUN_FILES
+
+    assert _RUN_FILES == RUN_FILES
+
+
+def _sweep_config(task, subdir="${hydra.job.override_dirname}", params=None):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.create(
+        {
+            "hydra": {
+                "overrides": {"task": task},
+                "sweep": {"subdir": subdir},
+                "sweeper": {"params": params},
+                "job": {
+                    "config": {
+                        "override_dirname": {
+                            "exclude_keys": ["env", "algo", "train.batch_size", "logger"]
+                        }
+                    }
+                },
+            }
+        }
+    )
+
+
+@pytest.mark.parametrize(
+    ("task", "subdir", "params", "expected"),
+    [
+        (["train.batch_size=32,64"], None, None, ["train.batch_size"]),
+        (["train.batch_size=range(32,65,32)"], None, None, ["train.batch_size"]),
+        (["logger=glob(*)", "seed=0,1"], None, None, ["logger"]),
+        (["train.batch_size=32", "seed=0,1"], None, None, []),  # fixed, not swept
+        (["env=a,b", "algo=x,y"], None, None, []),  # in the default path
+        ([], None, {"train.batch_size": "choice(32, 64)"}, ["train.batch_size"]),  # Optuna's
+        (["train.batch_size=32,64"], "${hydra.job.num}", None, []),
+        (["train.batch_size=32,64"], "${hydra.job.override_dirname}_${train.batch_size}", None, []),
+    ],
+)
+def test_a_multirun_names_the_swept_keys_its_directories_leave_out(task, subdir, params, expected):
+    from agv_torchrl.callbacks import unnamed_sweeps
+
+    cfg = _sweep_config(task, **({"subdir": subdir} if subdir else {}), params=params)
+    assert unnamed_sweeps(cfg) == expected

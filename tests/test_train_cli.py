@@ -222,6 +222,34 @@ class TestFinalSummaryAndResume:
 
 
 class TestRunDirectoryGuard:
+    def test_a_multirun_sweeping_a_key_its_directories_leave_out_is_refused_up_front(
+        self, tmp_path
+    ):
+        # train.batch_size is a budget key: left out of the job directories' names
+        args = ["-m", *TINY, "train.batch_size=32,64", f"hydra.sweep.dir={tmp_path}/sweep"]
+        out = _run(args, tmp_path)
+        assert out.returncode == 1
+        assert "sweeps train.batch_size" in out.stderr and "exclude_keys=[env,algo]" in out.stderr
+        assert not list((tmp_path / "sweep").rglob("metrics.csv"))
+        # the way on that the message names: every override in the directory's name
+        named = _run([*args, "hydra.job.config.override_dirname.exclude_keys=[env,algo]"], tmp_path)
+        assert named.returncode == 0, named.stderr[-2000:]
+        runs = sorted(p.parent.name for p in (tmp_path / "sweep").rglob("metrics.csv"))
+        assert len(runs) == 2 and "train.batch_size=32" in runs[0], runs
+
+    def test_a_multirun_job_over_a_run_fails_and_leaves_its_hydra_files(self, tmp_path):
+        sweep = ["-m", *TINY, "seed=0", f"hydra.sweep.dir={tmp_path}/sweep"]
+        first = _run(sweep, tmp_path)
+        assert first.returncode == 0, first.stderr[-2000:]
+        (run,) = [p.parent for p in (tmp_path / "sweep").rglob("metrics.csv")]
+        files = {p: p.read_bytes() for p in (run / ".hydra").iterdir()}
+        # the same job again with another final evaluation (not in the directory's name)
+        again = [a for a in sweep if not a.startswith("eval.final_episodes")]
+        second = _run([*again, "eval.final_episodes=16"], tmp_path)
+        assert second.returncode == 1 and "already holds a run" in second.stderr
+        assert "hydra.sweep.dir=" in second.stderr
+        assert {p: p.read_bytes() for p in files} == files
+
     def test_a_new_run_over_a_finished_one_is_refused_before_hydra_writes(self, tmp_path):
         run = tmp_path / "run"
         first = _run([*TINY, f"hydra.run.dir={run}"], tmp_path)

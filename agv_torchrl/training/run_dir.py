@@ -172,7 +172,8 @@ class RunDir:
             f"{str(self.root)!r} already holds a run ({found}); starting another one there "
             "would overwrite it. Continue that run with resume="
             f"{self.last_checkpoint} (and its original overrides), or give the new run a "
-            "directory of its own (hydra.run.dir=..., or another run_dir)"
+            "directory of its own (hydra.run.dir=... for a run, hydra.sweep.dir=... for a "
+            "multirun, or another run_dir)"
         )
 
     @contextmanager
