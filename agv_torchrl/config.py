@@ -15,6 +15,9 @@ when they are called: importing this module has no side effects.
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -531,6 +534,33 @@ def check_env(env: EnvConfig) -> None:
         AGVEnv(num_envs=1, **own)  # a 1-world CPU env: about 3 ms
     except ValueError as err:
         raise ValueError(f"env.{err}") from None
+
+
+@contextmanager
+def exit_on(prog: str, *errors: type[Exception]) -> Iterator[None]:
+    """Ends a single run's process on ``errors`` with ``PROG: error: <message>`` (exit code 1).
+
+    The entry points' own checks (a config value, a checkpoint) already say
+    what is wrong and what is allowed; Hydra would print them after a
+    traceback. Inside a multirun the error is raised as it is, so that the
+    launcher or sweeper reports (or, for Optuna, records) the failed job.
+
+    Examples:
+        >>> with exit_on("agv-train", ValueError):
+        ...     raise ValueError("env.n_agents=0: expected an integer >= 1")
+        Traceback (most recent call last):
+        ...
+        SystemExit: agv-train: error: env.n_agents=0: expected an integer >= 1
+    """
+    try:
+        yield
+    except errors as err:
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        if HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN:
+            raise
+        sys.exit(f"{prog}: error: {err}")
 
 
 def register_configs() -> None:

@@ -31,9 +31,9 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from agv_torchrl.config import Config, config_dir, register_configs, to_config
+from agv_torchrl.config import Config, config_dir, exit_on, register_configs, to_config
 from agv_torchrl.training import RunDir, Trainer, run_dir_of
-from agv_torchrl.training.checkpoint import check_same_run, read_checkpoint
+from agv_torchrl.training.checkpoint import CheckpointError, check_same_run, read_checkpoint
 from agv_torchrl.training.run_dir import final_eval_problem, read_metrics
 
 log = logging.getLogger("agv_torchrl.train")
@@ -44,12 +44,14 @@ def _main(cfg: DictConfig) -> float:
     """Trains one run; returns its score, the objective of a sweeper (:func:`_objective`)."""
     from hydra.core.hydra_config import HydraConfig
 
-    config = to_config(cfg)
+    with exit_on("agv-train", ValueError):  # a value, and what is allowed: no traceback
+        config = to_config(cfg)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     if config.resume:  # a resumed run goes on in its own directory (metrics.csv continues)
         run_dir = run_dir_of(config.resume)
-        state = read_checkpoint(config.resume)
-        check_same_run(state, config.to_dict())
+        with exit_on("agv-train", CheckpointError, FileNotFoundError, ValueError):
+            state = read_checkpoint(config.resume)
+            check_same_run(state, config.to_dict())
         episode = int(state["counters"]["episode"])
         if episode >= config.train.episodes:
             log.warning(

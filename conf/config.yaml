@@ -33,6 +33,8 @@ train:
   update_every: 50
 
 hydra:
+  help:
+    app_name: agv-train
   callbacks:
     # refuses a new run in a directory that holds another one, before Hydra writes there
     guard_run_directory:

@@ -1,4 +1,9 @@
 # agv-eval's config: agv-eval checkpoint=PATH [episodes=1000] [seed=...]
+defaults:
+  - _self_
+  # the log goes to the console only: eval.json and eval.gif go to out_dir (no evaluate.log
+  # in the working directory)
+  - override hydra/job_logging: stdout
 checkpoint: ???        # a .pt file written by agv-train, or its run directory
 episodes: 1000         # held-out evaluation episodes
 seed: 2_000_003        # evaluation worlds; disjoint from training (seed) and periodic eval (eval.seed)
@@ -7,6 +12,8 @@ out_dir: null          # where eval.json and eval.gif go (default: RUN/evaluatio
 device: null           # default: the run's device
 
 hydra:
+  help:
+    app_name: agv-eval
   output_subdir: null
   run:
     dir: .

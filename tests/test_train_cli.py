@@ -75,7 +75,10 @@ class TestCommandLine:
 
     def test_validation_error_exits_nonzero_with_the_value(self, tmp_path):
         out = _run(["env.n_agents=0", f"hydra.run.dir={tmp_path}/bad"], cwd=tmp_path)
-        assert out.returncode != 0 and "env.n_agents=0" in out.stderr
+        assert out.returncode == 1 and "env.n_agents=0" in out.stderr
+        # the message alone, as docs/configuration.md shows it: no traceback
+        assert out.stderr.startswith("agv-train: error: env.n_agents=0: expected an integer")
+        assert "Traceback" not in out.stderr
 
     @pytest.mark.parametrize("launcher", ["basic", "joblib"])
     def test_multirun_of_two_jobs(self, tmp_path, launcher):

@@ -83,3 +83,14 @@ class TestEvaluate:
             timeout=300,
         )
         assert missing.returncode != 0 and "nope.pt" in missing.stderr
+        # one line that says what is wrong, no traceback; nothing logged into the working dir
+        assert missing.stderr.startswith("agv-eval: error: ") and "Traceback" not in missing.stderr
+        assert not (tmp_path / "evaluate.log").exists()
+        bare = subprocess.run(
+            [sys.executable, "-m", "agv_torchrl.evaluate"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert bare.returncode == 1 and "checkpoint=PATH is required" in bare.stderr
