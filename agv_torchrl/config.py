@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 from agv_torchrl.baselines.teacher import TEACHERS
 from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
 from agv_torchrl.envs.params import AGVEnvParams, scenario_fields
+from agv_torchrl.envs.validation import checked_device
 from agv_torchrl.modules.critics import CRITICS
 from agv_torchrl.modules.distributions import GRADIENTS
 from agv_torchrl.objectives.maddpg import ACTOR_UPDATES
@@ -377,7 +378,9 @@ class Config:
     def __post_init__(self) -> None:
         if self.seed < 0:
             raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
-        if not (self.device == "cpu" or self.device.startswith("cuda")):
+        if _device_type(self.device) not in ("cpu", "cuda"):
+            # whether torch sees that CUDA device is checked where the worlds are built
+            # (a checkpoint trained on a GPU still loads on a CPU-only machine)
             raise ValueError(f"device={self.device!r}: expected 'cpu', 'cuda' or 'cuda:N'")
         capacity, train = self.buffer.capacity, self.train
         per_batch = train.num_envs * self.env.max_steps
@@ -453,6 +456,7 @@ def to_config(cfg: DictConfig) -> Config:
     check_known_keys(cfg)
     config = OmegaConf.to_object(cfg)
     check_env(config.env)
+    checked_device(config.device)  # that torch sees it here: before any work
     return config
 
 
@@ -579,6 +583,7 @@ def register_configs() -> None:
     OmegaConf.register_new_resolver("agv_hydra_subdir", hydra_subdir, replace=True)
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
+    cs.store(name="evaluate_schema", node=EvaluateConfig)
     cs.store(group="env", name="env_schema", node=EnvConfig)
     cs.store(group="algo", name="algo_schema", node=AlgoConfig)
     cs.store(group="buffer", name="buffer_schema", node=BufferConfig)
@@ -607,6 +612,38 @@ def resumed_run_dir(resume: str | None, default: str) -> str:
     if path.suffix == ".pt":
         path = path.parent
     return str(path.parent if path.name == "checkpoints" else path)
+
+
+@dataclass
+class EvaluateConfig:
+    """``agv-eval``'s config (``conf/evaluate.yaml``; the arguments of ``evaluate_checkpoint``).
+
+    Examples:
+        >>> EvaluateConfig(checkpoint="run").episodes
+        1000
+    """
+
+    checkpoint: str = "???"  # omegaconf.MISSING: agv-eval says that it is required
+    episodes: int = 1000
+    seed: int = 2_000_003
+    gif_episodes: int = 3
+    out_dir: str | None = None
+    device: str | None = None
+
+
+def _device_type(device: str) -> str | None:
+    """The type of ``device`` as torch parses it (``None``: torch does not parse it).
+
+    Examples:
+        >>> _device_type("cuda:1"), _device_type("cudaa")
+        ('cuda', None)
+    """
+    import torch
+
+    try:
+        return torch.device(device).type
+    except (RuntimeError, TypeError):
+        return None
 
 
 #: the files whose presence means a directory holds a run: ``training.run_dir.RUN_FILES``

@@ -13,7 +13,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from agv_torchrl.config import config_dir, exit_on
+from agv_torchrl.config import check_known_keys, config_dir, exit_on, register_configs
 from agv_torchrl.training import evaluate_checkpoint
 from agv_torchrl.training.checkpoint import CheckpointError
 
@@ -21,14 +21,17 @@ log = logging.getLogger("agv_torchrl.evaluate")
 
 
 @hydra.main(version_base="1.3", config_path=config_dir(), config_name="evaluate")
-def main(cfg: DictConfig) -> dict:
+def _main(cfg: DictConfig) -> dict:
+    with exit_on("agv-eval", ValueError):  # a key added with + that agv-eval does not have
+        check_known_keys(cfg)
     if OmegaConf.is_missing(cfg, "checkpoint"):
         with exit_on("agv-eval", ValueError):
             raise ValueError(
                 "checkpoint=PATH is required: a .pt file written by agv-train "
                 "(RUN/checkpoints/last.pt, best.pt, episode_N.pt) or its run directory RUN"
             )
-    with exit_on("agv-eval", CheckpointError, FileNotFoundError):  # a missing or corrupt file
+    # a missing or corrupt file, an argument out of range (before any work)
+    with exit_on("agv-eval", CheckpointError, FileNotFoundError, ValueError):
         summary = evaluate_checkpoint(
             cfg.checkpoint,
             episodes=cfg.episodes,
@@ -47,6 +50,12 @@ def main(cfg: DictConfig) -> dict:
         )
     log.info("wrote %s", Path(summary["out_dir"]) / "eval.json")
     return summary
+
+
+def main() -> dict:
+    """``agv-eval``: registers the config schemas, then runs the Hydra app."""
+    register_configs()
+    return _main()
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 # agv-eval's config: agv-eval checkpoint=PATH [episodes=1000] [seed=...]
 defaults:
+  - evaluate_schema  # the types (agv_torchrl/config.py::EvaluateConfig)
   - _self_
   # the log goes to the console only: eval.json and eval.gif go to out_dir (no evaluate.log
   # in the working directory)

@@ -26,6 +26,7 @@ from agv_torchrl.envs.routes import Routes
 from agv_torchrl.envs.scenario import sample_agents, sample_obstacles
 from agv_torchrl.envs.shield import safe_action_mask_of
 from agv_torchrl.envs.validation import (
+    check_bool,
     check_categorical_action,
     check_continuous_action,
     check_int,
@@ -33,6 +34,7 @@ from agv_torchrl.envs.validation import (
     check_spawn_room,
     check_world_memory,
     checked_action_table,
+    checked_device,
     decode_checked_one_hot,
 )
 from agv_torchrl.envs.vmas_compat import VmasCompatMixin
@@ -263,7 +265,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         device: torch.device | str | None = None,
         seed: int | None = None,
     ) -> None:
-        device = torch.device("cpu" if device is None else device)
+        device = checked_device(device)
         check_int("num_envs", num_envs, 1)
         check_int("n_agents", n_agents, 1)
         check_int("n_obstacles", n_obstacles, 0)
@@ -272,6 +274,21 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         check_int("n_rays", n_rays, 0)
         check_int("n_neighbours", n_neighbours, 0)
         check_int("clearance_horizon", clearance_horizon, 0)
+        if seed is not None:
+            check_int("seed", seed, 0)
+        if n_observed_obstacles is not None:
+            check_int("n_observed_obstacles", n_observed_obstacles, 0)
+        for name, value in (
+            ("continuous_actions", continuous_actions),
+            ("categorical_actions", categorical_actions),
+            ("obstacles_on_path", obstacles_on_path),
+            ("path_hint", path_hint),
+            ("terminate_on_completion", terminate_on_completion),
+            ("action_mask", action_mask),
+            ("validate_actions", validate_actions),
+            ("draw_ahead", draw_ahead),
+        ):
+            check_bool(name, value)
         if tasks not in TASKS:
             raise ValueError(f"tasks={tasks!r}: expected one of {TASKS}")
         floor_layout = load_layout(layout)
@@ -310,6 +327,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             ("collision_distance", collision_distance),
             ("agent_collision_distance", agent_collision_distance),
             ("min_target_distance", min_target_distance),
+            ("max_target_distance", max_target_distance),
             ("reach_margin", reach_margin),
             ("wheelbase", wheelbase),
             ("max_steering", max_steering),
@@ -325,6 +343,16 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         ):
             if not (0.0 <= value < math.inf):
                 raise ValueError(f"{name}={value!r}: expected a finite value >= 0")
+        if max_target_bearing > math.pi:
+            raise ValueError(
+                f"max_target_bearing={max_target_bearing!r}: expected at most pi (a bearing "
+                "of the target from the initial heading, in radians)"
+            )
+        if floor_layout is None and goal_radius >= min_target_distance:
+            raise ValueError(
+                f"goal_radius={goal_radius!r}: expected < min_target_distance="
+                f"{min_target_distance!r} (a target that close counts as reached at the start)"
+            )
         if max_target_distance < min_target_distance:
             raise ValueError(
                 f"max_target_distance={max_target_distance!r}: expected >= "
@@ -955,6 +983,13 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         """The ``[B, n, 2]`` (speed, angular velocity) command of an action."""
         table = self.action_table
         shape = (self.num_envs, self.n_agents)
+        if action is None:
+            spec = self.full_action_spec["agents", "action"]
+            raise KeyError(
+                "the step's tensordict has no ('agents', 'action') entry: expected a "
+                f"{spec.dtype} tensor of shape {tuple(spec.shape)} (a policy writes it, or "
+                "env.rand_action(td))"
+            )
         if self.continuous_actions:
             if self.validate_actions:
                 check_continuous_action(action, shape, low=self._action_low, high=self._action_high)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -48,6 +49,8 @@ __all__ = [
 #: the cell characters of a MovingAI map: passable, and blocked
 FREE_CELLS = frozenset(".GS")
 BLOCKED_CELLS = frozenset("@OTW")
+#: the values of a MovingAI map's ``type`` line (the benchmarks' grids are all octile)
+MAP_TYPES = ("octile",)
 
 
 class MapFormatError(ValueError):
@@ -283,21 +286,40 @@ def _grid_layout(grid: torch.Tensor, cell_size: float, name: str, pick=(), drop=
 def read_map(path: str | Path, cell_size: float = 0.1) -> Layout:
     """Reads a MovingAI ``.map`` file: a header, then ``height`` rows of ``width`` cells.
 
-    The header is ``type <name>``, ``height <H>``, ``width <W>`` and ``map``;
-    ``.``, ``G`` and ``S`` cells are free, ``@``, ``O``, ``T`` and ``W`` are
-    blocked. Each cell becomes a ``cell_size`` square (metres); adjacent blocked
+    The header is ``type octile`` (the one type of the format), ``height <H>``,
+    ``width <W>`` and ``map``; ``.``, ``G`` and ``S`` cells are free, ``@``,
+    ``O``, ``T`` and ``W`` are blocked. Each cell becomes a ``cell_size`` square (metres); adjacent blocked
     cells are merged into rectangles (:func:`merge_blocked`). The map has no
     stations: :func:`load_layout` places them, or pass your own
     ``dataclasses.replace(layout, pick=..., drop=...)``.
 
     Raises:
-        MapFormatError: naming the line and what was expected there.
-        ValueError: a map without a free cell.
+        MapFormatError: naming the line and what was expected there (or that the
+            file is not text at all).
+        ValueError: a map without a free cell, or a ``cell_size`` that is not a
+            positive finite number.
     """
+    if not (
+        isinstance(cell_size, (int, float))
+        and not isinstance(cell_size, bool)
+        and math.isfinite(cell_size)
+        and cell_size > 0
+    ):
+        raise ValueError(
+            f"read_map cell_size={cell_size!r}: expected a positive finite number (the side "
+            "of a map cell, in metres)"
+        )
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"map file {str(path)!r} does not exist")
-    lines = path.read_text().splitlines()
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as err:
+        raise MapFormatError(
+            f"{path}: not a text map (byte {err.object[err.start]:#04x} at offset {err.start} "
+            "is not UTF-8 text); expected a MovingAI .map file: the lines 'type octile', "
+            "'height <H>', 'width <W>', 'map', then the rows of cells"
+        ) from None
 
     def header(i: int, key: str) -> str:
         if i >= len(lines):
@@ -307,7 +329,11 @@ def read_map(path: str | Path, cell_size: float = 0.1) -> Layout:
             raise MapFormatError(f"{path}, line {i + 1}: expected {key!r}, got {lines[i]!r}")
         return " ".join(parts[1:])
 
-    header(0, "type")
+    kind = header(0, "type")
+    if kind.lower() not in MAP_TYPES:
+        raise MapFormatError(
+            f"{path}, line 1: type must be {' or '.join(map(repr, MAP_TYPES))}, got {lines[0]!r}"
+        )
     size = {}
     for i, key in ((1, "height"), (2, "width")):
         value = header(i, key)
@@ -459,6 +485,12 @@ def load_layout(spec: None | str | Path | Layout, cell_size: float = 0.1) -> Lay
     if isinstance(spec, str) and spec in LAYOUTS:
         return warehouse(**LAYOUTS[spec], name=spec)
     maps = shipped_maps()
+    names = ", ".join([*sorted(LAYOUTS), *maps])
+    if not isinstance(spec, (str, os.PathLike)):
+        raise ValueError(
+            f"layout={spec!r} ({type(spec).__name__}): expected None, a path to a .map file, "
+            f"a Layout, or one of {names}"
+        )
     if isinstance(spec, str) and spec in maps:
         spec = maps[spec]
     path = Path(spec)
@@ -467,7 +499,6 @@ def load_layout(spec: None | str | Path | Layout, cell_size: float = 0.1) -> Lay
         return dataclasses.replace(
             layout, pick=[_free_point_near(layout, -1.0)], drop=[_free_point_near(layout, 1.0)]
         )
-    names = ", ".join([*sorted(LAYOUTS), *maps])
     raise ValueError(
         f"layout={spec!r}: expected None, a path to a .map file, a Layout, or one of {names}"
     )

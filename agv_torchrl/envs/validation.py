@@ -26,6 +26,57 @@ def check_int(name: str, value, minimum: int) -> None:
         raise ValueError(f"{name}={value!r}: expected an integer >= {minimum}")
 
 
+def check_bool(name: str, value) -> None:
+    """``value`` must be a ``bool`` (a string such as ``"no"`` would count as true).
+
+    Examples:
+        >>> check_bool("path_hint", "no")
+        Traceback (most recent call last):
+        ...
+        ValueError: path_hint='no': expected True or False
+    """
+    if not isinstance(value, bool):
+        raise ValueError(f"{name}={value!r}: expected True or False")
+
+
+def checked_device(device) -> torch.device:
+    """``device`` as a ``torch.device`` (``None``: the CPU), refused if torch cannot use it.
+
+    A string torch does not parse, and a CUDA device where torch sees none (or
+    fewer than its index asks for), are refused here rather than at the first
+    tensor.
+
+    Examples:
+        >>> checked_device(None), checked_device("cpu")
+        (device(type='cpu'), device(type='cpu'))
+        >>> checked_device("cudaa")
+        Traceback (most recent call last):
+        ...
+        ValueError: device='cudaa': not a device torch knows; expected e.g. 'cpu', 'cuda' or 'cuda:0'
+    """
+    if device is None:
+        return torch.device("cpu")
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"device={device!r}: not a device torch knows; expected e.g. 'cpu', 'cuda' or 'cuda:0'"
+        ) from None
+    if parsed.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(
+                f"device={device!r}: torch sees no CUDA device here "
+                "(torch.cuda.is_available() is False); use device='cpu'"
+            )
+        if parsed.index is not None and parsed.index >= count:
+            raise ValueError(
+                f"device={device!r}: torch sees {count} CUDA device(s): expected an index "
+                f"0..{count - 1}"
+            )
+    return parsed
+
+
 def check_positive(name: str, value) -> None:
     """``value`` must be a finite number above 0.
 

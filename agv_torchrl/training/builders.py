@@ -7,6 +7,7 @@ the message names the key a user typed.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -28,20 +29,36 @@ from agv_torchrl.objectives import MADDPGLoss
 def config_section(name: str) -> Iterator[None]:
     """Prefixes a component's ``ValueError`` with the config section it was built from.
 
+    Only a message that starts with one of the component's arguments
+    (``key=value: ...``) is prefixed; ``device`` and ``seed`` are the config's
+    own top-level keys, and any other message is passed on as it is.
+
     Examples:
         >>> with config_section("env"):
         ...     AGVEnv(n_agents=0)
         Traceback (most recent call last):
         ...
         ValueError: env.n_agents=0: expected an integer >= 1
+        >>> with config_section("env"):
+        ...     AGVEnv(seed=-1)
+        Traceback (most recent call last):
+        ...
+        ValueError: seed=-1: expected an integer >= 0
     """
     try:
         yield
     except ValueError as err:
         message = str(err)
+        key = re.match(r"([A-Za-z_]\w*)=", message)
+        if key is None or key.group(1) in _TOP_LEVEL_KEYS:
+            raise
         raise ValueError(
             message if message.startswith(f"{name}.") else f"{name}.{message}"
         ) from None
+
+
+#: config keys that the builders hand to components as they are (not in a section)
+_TOP_LEVEL_KEYS = ("device", "seed")
 
 
 def make_env(cfg: Config, *, num_envs: int, seed: int, **overrides) -> AGVEnv:

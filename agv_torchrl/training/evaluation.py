@@ -12,6 +12,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.metrics import episode_metrics, fleet_metrics, summarize
 from agv_torchrl.envs.rendering import render_frames, write_gif
+from agv_torchrl.envs.validation import check_int
 from agv_torchrl.training.checkpoint import load_checkpoint
 from agv_torchrl.training.run_dir import RunDir, run_dir_of
 
@@ -109,10 +110,13 @@ def evaluate_checkpoint(
         The summary: mean and 95% half-width of reward, coverage, collision rate,
         and ``out_dir``.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes={episodes!r}: expected an integer >= 1")
-    if gif_episodes < 0:
-        raise ValueError(f"gif_episodes={gif_episodes!r}: expected an integer >= 0")
+    check_int("episodes", episodes, 1)
+    check_int("gif_episodes", gif_episodes, 0)
+    check_int("seed", seed, 0)
+    if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise ValueError(
+            f"out_dir={str(out_dir)!r} is a file: expected a directory (or a new path)"
+        )
     trained = load_checkpoint(checkpoint, device=device)
     state_path = trained.path
     scenario = trained.config.env

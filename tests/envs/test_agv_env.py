@@ -607,11 +607,40 @@ class TestValidation:
             ({"action_table": [[0.5, 0.0], [-0.1, 1.0]]}, "action_table row 1 = [-0.1"),
             ({"min_target_distance": 5.0}, "min_target_distance=5.0"),
             ({"arrival_reward": -1.0}, "arrival_reward=-1.0"),
+            # before: NaN targets from the first step on, then a misleading action error
+            ({"max_target_distance": math.nan}, "max_target_distance=nan"),
+            ({"max_target_distance": math.inf}, "max_target_distance=inf"),
+            # before: torch's "expected non-negative integer" / numpy's SeedSequence error
+            ({"seed": -1}, "seed=-1: expected an integer >= 0"),
+            ({"seed": 1.5}, "seed=1.5"),
+            ({"n_observed_obstacles": 1.5}, "n_observed_obstacles=1.5"),  # before: TypeError
+            # before: any non-empty string counted as True
+            ({"path_hint": "no"}, "path_hint='no': expected True or False"),
+            ({"continuous_actions": "yes"}, "continuous_actions='yes'"),
+            ({"obstacles_on_path": 0}, "obstacles_on_path=0"),
+            # before: accepted, a bearing limit beyond pi acting as pi
+            ({"max_target_bearing": 100.0}, "max_target_bearing=100.0: expected at most pi"),
+            # before: accepted, every AGV "arriving" at its first step
+            ({"goal_radius": 0.5}, "goal_radius=0.5: expected < min_target_distance"),
+            # before: torch's RuntimeError at the first tensor
+            ({"device": "cudaa"}, "device='cudaa': not a device torch knows"),
         ],
     )
     def test_bad_constructor_values(self, kwargs, named):
         with pytest.raises(ValueError, match=re.escape(named)):
             AGVEnv(**kwargs)
+
+    @pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA device")
+    def test_a_cuda_device_torch_does_not_see_is_refused(self):
+        with pytest.raises(ValueError, match=re.escape("device='cuda': torch sees no CUDA")):
+            AGVEnv(device="cuda")
+
+    def test_a_step_without_an_action_names_the_entry_and_its_shape(self):
+        env = AGVEnv(num_envs=3, n_agents=2)
+        # before: AttributeError: 'NoneType' object has no attribute 'shape'
+        with pytest.raises(KeyError, match=re.escape("no ('agents', 'action') entry")) as err:
+            env.step(env.reset())
+        assert "(3, 2, 10)" in str(err.value)
 
     @pytest.mark.parametrize(
         ("kwargs", "named"),

@@ -140,6 +140,24 @@ class TestMaps:
         with pytest.raises(FileNotFoundError, match="nope.map"):
             read_map(tmp_path / "nope.map")
 
+    def test_a_binary_file_is_named_as_not_a_text_map(self, tmp_path):
+        path = tmp_path / "binary.map"
+        path.write_bytes(b"type octile\nheight 1\nwidth 1\nmap\n" + bytes(range(128, 256)))
+        with pytest.raises(MapFormatError, match=r"binary\.map: not a text map"):
+            read_map(path)
+
+    @pytest.mark.parametrize("line", ["type banana", "type", "type octile extra"])
+    def test_a_type_other_than_octile_is_refused(self, tmp_path, line):
+        path = tmp_path / "typed.map"
+        path.write_text(f"{line}\nheight 1\nwidth 2\nmap\n..\n")
+        with pytest.raises(MapFormatError, match=f"line 1: type must be 'octile', got {line!r}"):
+            read_map(path)
+
+    @pytest.mark.parametrize("cell_size", [0, -0.1, float("nan"), float("inf"), "0.1", True])
+    def test_a_bad_cell_size_is_named(self, cell_size):
+        with pytest.raises(ValueError, match=r"read_map cell_size=.*: expected a positive finite"):
+            read_map(TINY, cell_size=cell_size)
+
 
 def in_order(rects: torch.Tensor) -> torch.Tensor:
     """Rectangles sorted by their lower-left corner (y, then x), rounded to a micrometre."""
@@ -221,6 +239,17 @@ class TestLayout:
     def test_unknown_names_list_what_is_allowed(self):
         with pytest.raises(ValueError, match="warehouse_small, warehouse_xl"):
             load_layout("warehouse_tiny")
+
+    @pytest.mark.parametrize("spec", [5, 1.5, b"warehouse_small", ["warehouse_small"]])
+    def test_a_value_of_another_type_is_named_with_what_is_allowed(self, spec):
+        with pytest.raises(
+            ValueError, match=r"layout=.* \((int|float|bytes|list)\): expected None"
+        ):
+            load_layout(spec)
+        with pytest.raises(
+            ValueError, match="a path to a .map file, a Layout, or one of warehouse"
+        ):
+            load_layout(spec)
 
 
 class TestFreePoints:

@@ -75,6 +75,65 @@ class TestRoutes:
             Routes(warehouse(num_envs=1).floor, **kwargs)
 
 
+def _write_map(path, rows):
+    path.write_text(
+        f"type octile\nheight {len(rows)}\nwidth {len(rows[0])}\nmap\n" + "\n".join(rows)
+    )
+    return path
+
+
+class TestReachability:
+    def test_stations_cut_off_from_each_other_are_refused(self, tmp_path):
+        # a full-height wall: the pick station (left) and the drop station (right) never meet
+        path = _write_map(tmp_path / "split.map", ["." * 9 + "@@" + "." * 9] * 8)
+        with pytest.raises(ValueError, match=r"'split': drop station 0 at \(0\.9\d*, "):
+            warehouse(path, n_agents=2, num_envs=1, path_hint=True)
+        with pytest.raises(ValueError, match="cannot be reached from the free area"):
+            warehouse(path, n_agents=2, num_envs=1)  # refused with or without routes
+
+    def test_a_station_walled_in_is_refused_and_the_rest_is_not(self, tmp_path):
+        from agv_torchrl.envs.layout import Layout
+
+        walls = [
+            [-0.6, -0.6, -0.5, 0.6],
+            [0.5, -0.6, 0.6, 0.6],
+            [-0.6, 0.5, 0.6, 0.6],
+            [-0.6, -0.6, 0.6, -0.5],
+        ]  # a closed box in the middle of the floor
+        inside = Layout(
+            4.0,
+            3.0,
+            rectangles=walls,
+            pick=[[-1.5, 0.0], [0.0, 0.0]],
+            drop=[[1.5, 0.0]],
+            name="box",
+        )
+        with pytest.raises(ValueError, match=r"'box': pick station 1 at \(0\.0, 0\.0\)"):
+            warehouse(inside, n_agents=2, num_envs=1)
+        opened = Layout(
+            4.0,
+            3.0,
+            rectangles=walls[:3],
+            pick=[[-1.5, 0.0], [0.0, 0.0]],
+            drop=[[1.5, 0.0]],
+            name="open box",
+        )
+        assert warehouse(opened, n_agents=2, num_envs=1).floor.n_stations == 3
+
+    @pytest.mark.parametrize(
+        "layout",
+        [
+            "warehouse_small",
+            "warehouse_medium",
+            "warehouse_large",
+            "warehouse_xl",
+            "warehouse_small_grid",
+        ],
+    )
+    def test_every_built_in_layout_still_builds(self, layout):
+        assert warehouse(layout, n_agents=2, num_envs=1).floor.n_stations >= 2
+
+
 class TestPathHint:
     def test_the_hint_is_the_routes_waypoint_in_the_agvs_frame(self):
         env = warehouse(path_hint=True, collision_response="stop")

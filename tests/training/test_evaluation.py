@@ -1,5 +1,8 @@
 import json
 import math
+import re
+
+import pytest
 
 from agv_torchrl.training import (
     Trainer,
@@ -94,3 +97,34 @@ class TestEvaluate:
             timeout=300,
         )
         assert bare.returncode == 1 and "checkpoint=PATH is required" in bare.stderr
+        # a typo added with + is refused, not ignored (before: the defaults ran, exit code 0)
+        typo = subprocess.run(
+            [sys.executable, "-m", "agv_torchrl.evaluate", f"checkpoint={tmp_path}", "+episode=5"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert typo.returncode == 1 and "did you mean episodes?" in typo.stderr
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "named"),
+    [
+        ({"episodes": 2.5}, "episodes=2.5: expected an integer >= 1"),
+        ({"episodes": 0}, "episodes=0"),
+        ({"gif_episodes": -1}, "gif_episodes=-1"),
+        ({"seed": -1}, "seed=-1: expected an integer >= 0"),  # before: torch's bare message
+    ],
+)
+def test_evaluate_checkpoint_names_a_bad_argument_before_loading(tmp_path, kwargs, named):
+    # no checkpoint exists: the arguments are checked first
+    with pytest.raises(ValueError, match=re.escape(named)):
+        evaluate_checkpoint(tmp_path / "none.pt", **kwargs)
+
+
+def test_an_out_dir_that_is_a_file_is_refused_before_the_evaluation(tmp_path):
+    # before: FileExistsError once the whole evaluation had run, its results lost
+    (tmp_path / "taken").write_text("")
+    with pytest.raises(ValueError, match="is a file: expected a directory"):
+        evaluate_checkpoint(tmp_path / "none.pt", out_dir=tmp_path / "taken")
