@@ -128,8 +128,15 @@ def _final_evaluation(config: Config, run: RunDir, episode: int) -> tuple[str, i
         picked = (
             f", the best of the periodic evaluations (checkpoint.best={config.checkpoint.best})"
         )
+    # lifelong tasks on a layout: no AGV ever "arrives" for good, the tasks done are the figure
+    lead = (
+        f"eval throughput {final['throughput']:.3f} ± {final['throughput_ci95']:.3f} tasks per "
+        "AGV per 100 steps, "
+        if config.env.tasks == "lifelong" and "throughput" in final
+        else ""
+    )
     return (
-        f"eval coverage {final['coverage']:.3f} ± {final['coverage_ci95']:.3f}, eval collision "
+        f"{lead}eval coverage {final['coverage']:.3f} ± {final['coverage_ci95']:.3f}, eval collision "
         f"rate {final['collision_rate']:.4f} ± {final['collision_rate_ci95']:.4f}, eval reward "
         f"{final['reward']:.2f} ± {final['reward_ci95']:.2f}: the final held-out evaluation "
         f"({path}: {final['episodes']} worlds, seed {final['seed']}, checkpoint at episode "
@@ -143,10 +150,13 @@ def _objective(config: Config, run: RunDir, episode: int) -> float:
 
     The coverage of the final held-out evaluation (``RUN/eval.json``) when
     ``eval.final_episodes > 0``; with ``eval.final_episodes=0``, that of the last
-    periodic evaluation in ``metrics.csv``. NaN when the run has no such
-    evaluation (``eval.json`` missing or not the final one, no periodic
-    evaluation): Optuna counts a NaN trial as failed.
+    periodic evaluation in ``metrics.csv``. With lifelong tasks
+    (``env.tasks=lifelong``, the warehouse presets), where no AGV arrives for
+    good, the throughput (tasks per AGV per 100 steps) instead. NaN when the
+    run has no such evaluation (``eval.json`` missing or not the final one, no
+    periodic evaluation): Optuna counts a NaN trial as failed.
     """
+    lifelong = config.env.tasks == "lifelong"
     if config.eval.final_episodes:
         if not run.final_eval.is_file():
             return math.nan
@@ -157,10 +167,13 @@ def _objective(config: Config, run: RunDir, episode: int) -> float:
             episodes=config.eval.final_episodes,
             seed=config.eval.final_seed,
         )
-        return math.nan if problem is not None else float(final["coverage"])
+        if problem is not None:
+            return math.nan
+        return float(final.get("throughput", math.nan) if lifelong else final["coverage"])
     if not run.metrics.is_file():
         return math.nan
-    periodic = [c for c in read_metrics(run.metrics).get("eval_coverage", []) if not math.isnan(c)]
+    column = "eval_throughput" if lifelong else "eval_coverage"
+    periodic = [c for c in read_metrics(run.metrics).get(column, []) if not math.isnan(c)]
     return periodic[-1] if periodic else math.nan
 
 

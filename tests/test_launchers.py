@@ -192,6 +192,21 @@ class TestObjective:
         run.metrics.write_text("episode,eval_coverage\n4,0.5\n8,0.75\n12,\n")
         assert _objective(without_final, run, 12) == 0.75
 
+    def test_with_lifelong_tasks_the_throughput(self, tmp_path, tiny_config):
+        # a warehouse fleet never arrives for good: its coverage says nothing (0 here)
+        from agv_torchrl.train import _objective
+        from agv_torchrl.training import RunDir
+
+        run = RunDir(tmp_path)
+        config = tiny_config()
+        config.env.tasks = "lifelong"  # only the objective reads it here
+        final = {"train_episodes": 8, "episodes": 8, "seed": config.eval.final_seed}
+        run.final_eval.write_text(json.dumps({**final, "coverage": 0.0, "throughput": 0.4}))
+        assert _objective(config, run, 8) == 0.4
+        config.eval.final_episodes = 0
+        run.metrics.write_text("episode,eval_coverage,eval_throughput\n4,0.0,0.3\n8,0.0,0.35\n")
+        assert _objective(config, run, 8) == 0.35
+
 
 def _compose_hydra(overrides):
     """``hydra.launcher`` of agv-train's config with these overrides, as a dict."""

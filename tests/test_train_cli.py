@@ -57,6 +57,9 @@ class TestCommandLine:
         ]
         out = _run(args, cwd=tmp_path)
         assert out.returncode == 0, out.stderr[-2000:]
+        # the summary line leads with what a lifelong fleet is judged by
+        printed = out.stdout + out.stderr
+        assert "done: 8 episodes" in printed and "eval throughput " in printed
         summary = json.loads((tmp_path / "run" / "eval.json").read_text())
         assert summary["episodes"] == 8 and 0 <= summary["stall_rate"] <= 1
         assert "throughput" in summary

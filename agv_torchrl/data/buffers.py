@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
@@ -15,6 +16,14 @@ from torchrl.data import (
 )
 
 from agv_torchrl.data.rank import RankPrioritizedSampler
+from agv_torchrl.data.rank.inputs import (
+    check_filled,
+    check_range,
+    check_values,
+    flat_index,
+    priority_values,
+)
+from agv_torchrl.data.rank.sampler import _checked
 from agv_torchrl.data.reductions import (
     REDUCTIONS,
     TORCHRL_REDUCTIONS,
@@ -117,6 +126,15 @@ class PerAgentReplayBuffer(TensorDictReplayBuffer):
     sampler: a no-op for a uniform one, the reduced ``[B]`` priorities for a
     prioritized one.
 
+    :meth:`update_priority` (which ``update_tensordict_priority`` and
+    ``extend`` call) gives TorchRL's ``PrioritizedSampler`` what
+    :class:`~agv_torchrl.data.RankPrioritizedSampler` checks itself: it reduces
+    a ``[n, ...]`` priority with :attr:`reduction` (so ``extend`` with per-AGV
+    TD errors works for both) and refuses, with the rank sampler's messages,
+    NaN, infinite and negative priorities, shapes other than a number, ``[n]``
+    or ``[n, ...]``, and indices outside the filled part of the storage, before
+    any priority changes.
+
     Args:
         reduction: one of :data:`~agv_torchrl.data.reductions.REDUCTIONS`.
         **kwargs: the arguments of ``TensorDictReplayBuffer`` (``storage``,
@@ -149,6 +167,84 @@ class PerAgentReplayBuffer(TensorDictReplayBuffer):
     def __init__(self, *, reduction: str = "max", **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.reduction = check_reduction(reduction)
+
+    def update_priority(
+        self,
+        index: int | torch.Tensor | tuple[torch.Tensor, ...],
+        priority: float | torch.Tensor,
+    ) -> None:
+        """Sets the priorities of the stored entries at ``index``.
+
+        Args:
+            index: storage indices (``-1``: "no write", skipped); for a
+                multi-dimensional storage, ``[n, storage.ndim]`` or a tuple.
+            priority: a number, a ``[n]`` tensor or a ``[n, ...]`` tensor
+                (reduced over its trailing dimensions with :attr:`reduction`).
+
+        Raises:
+            ValueError: for NaN, infinite or negative priorities or a priority
+                of another shape (for TorchRL's ``PrioritizedSampler``; the
+                rank sampler checks the same itself).
+            IndexError: for an index outside ``[0, capacity)`` or past the
+                filled part of the storage (idem).
+        """
+        sampler = self._sampler
+        if isinstance(sampler, PrioritizedSampler) and not isinstance(
+            sampler, RankPrioritizedSampler
+        ):
+            checked = self._checked_update(index, priority)
+            if checked is None:  # only "no write" indices
+                return
+            index, priority = checked
+        super().update_priority(index, priority)
+
+    def _checked_update(
+        self, index: Any, priority: Any
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """A valid update for TorchRL's ``PrioritizedSampler``: flat ``[n]`` indices and priorities.
+
+        The values it hands over keep the priority's dtype (float32 for numbers,
+        as ``torch.as_tensor`` reads them), so the sampler's trees get what
+        TorchRL's own path gives them, bit for bit.
+        """
+        storage = self._storage
+        if (
+            type(index) is torch.Tensor
+            and type(priority) is torch.Tensor
+            and index.dtype == torch.int64
+            and priority.dtype == torch.float32
+            and index.ndim == 1
+            and priority.shape == index.shape
+            and index.device.type == priority.device.type == "cpu"
+            and not priority.requires_grad
+            and index.shape[0] > 0
+        ):
+            # what a loss hands over: one pass over each, the general path names a fault
+            i, v = index.numpy(), priority.numpy()
+            if i.min() >= 0 and i.max() < len(storage) and v.min() >= 0 and v.max() < np.inf:
+                return index, priority
+        if not isinstance(priority, torch.Tensor):
+            priority = torch.as_tensor(priority)
+        if self.dim_extend > 0 and priority.ndim > 1:  # as TorchRL's update_priority does
+            priority = self._transpose(priority).flatten()
+        idx = flat_index(index, storage)
+        value = priority_values(priority, idx.shape[0], self._reduce)
+        keep = check_range(idx, self._sampler.max_size)
+        if keep is not None:
+            idx, value = idx[keep], value[keep]
+        if idx.shape[0] == 0:
+            return None
+        check_filled(idx, None, len(storage))
+        check_values(value, idx)
+        dtype = priority.dtype if priority.is_floating_point() else torch.get_default_dtype()
+        if keep is None and priority.shape == idx.shape:  # a [n] priority: handed over as it is
+            reduced = priority
+        else:
+            reduced = torch.from_numpy(value).to(dtype)
+        return torch.from_numpy(idx), reduced
+
+    def _reduce(self, priority: torch.Tensor) -> torch.Tensor:
+        return reduce_per_agent(priority, self.reduction)
 
     def _get_priority_vector(self, tensordict: TensorDictBase) -> torch.Tensor:
         priority = tensordict.get(self.priority_key, None)
@@ -205,6 +301,12 @@ def make_replay_buffer(
             ``PrioritizedSampler``; pass one to make sampling reproducible and
             checkpointable).
 
+    Raises:
+        ValueError: for an unknown ``sampler`` or ``reduction``, a ``capacity``
+            or ``batch_size`` below 1, an ``alpha``, ``beta`` or ``eps`` that is
+            not a finite number ``>= 0``, or an ``offset`` outside ``[0, 1]``
+            (checked whatever the sampler).
+
     Examples:
         >>> rb = make_replay_buffer("rank", capacity=100, batch_size=8)
         >>> type(rb.sampler).__name__
@@ -217,6 +319,10 @@ def make_replay_buffer(
         raise ValueError(
             f"capacity={capacity!r}, batch_size={batch_size!r}: expected positive integers"
         )
+    # the rank sampler's checks (and messages), for every sampler: TorchRL's
+    # PrioritizedSampler takes a NaN alpha, beta or eps and fails at a later sample
+    alpha, beta, eps = _checked("alpha", alpha), _checked("beta", beta), _checked("eps", eps)
+    offset = _checked("offset", offset, at_most_one=True)
     if sampler == "uniform":
         chosen = RandomSampler()
     elif sampler == "rank":

@@ -13,7 +13,7 @@ import json
 import logging
 import pickle
 import shutil
-import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -255,7 +255,7 @@ def read_checkpoint(path: str | Path) -> dict:
                 "was altered), and loading it could run code it contains, so it is refused"
             ) from None
         raise _unreadable(path, err) from None
-    except (EOFError, RuntimeError, zipfile.BadZipFile, OSError, ValueError) as err:
+    except Exception as err:  # EOFError, BadZipFile, KeyError (a text file), ...: not a checkpoint
         raise _unreadable(path, err) from None
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
         found = state.get("format_version") if isinstance(state, dict) else None
@@ -278,6 +278,97 @@ def _unreadable(path: Path, err: BaseException) -> CheckpointError:
         f"{str(path)!r} cannot be read as a checkpoint ({type(err).__name__}: {err}): expected "
         "a .pt file written by agv-train; it may be truncated (a crash or a full disk while "
         "copying it) or another kind of file"
+    )
+
+
+def _where(state: dict) -> str:
+    return repr(str(state["path"])) if "path" in state else "the checkpoint"
+
+
+def _tensors(tree: Any, prefix: str):
+    """``(dotted name, tensor)`` of every tensor in nested dicts, lists and tuples."""
+    if torch.is_tensor(tree):
+        yield prefix, tree
+    elif isinstance(tree, Mapping):
+        for key, value in tree.items():
+            yield from _tensors(value, f"{prefix}.{key}")
+    elif isinstance(tree, (list, tuple)):
+        for i, value in enumerate(tree):
+            yield from _tensors(value, f"{prefix}.{i}")
+
+
+def check_finite(state: dict, *keys: str) -> None:
+    """Refuses a checkpoint whose floating-point tensors under ``keys`` hold NaN or inf.
+
+    Examples:
+        >>> state = {"path": Path("last.pt"), "loss": {"w": torch.tensor([1.0, float("nan")])}}
+        >>> check_finite(state, "loss")
+        Traceback (most recent call last):
+        ...
+        agv_torchrl.training.checkpoint.CheckpointError: 'last.pt' holds non-finite values: loss.w has 1 NaN or infinite of 2 ...
+    """
+    for key in keys:
+        for name, value in _tensors(state[key], key):
+            if value.is_floating_point() and not torch.isfinite(value).all():
+                bad = int((~torch.isfinite(value)).sum())
+                raise CheckpointError(
+                    f"{_where(state)} holds non-finite values: {name} has {bad} NaN or infinite "
+                    f"of {value.numel()} (a checkpoint holds finite values only): the run "
+                    "diverged before it was written, or the file was altered; use an earlier "
+                    "checkpoint of the run"
+                )
+
+
+def load_loss_state(loss: torch.nn.Module, state: dict) -> None:
+    """Loads a checkpoint's ``"loss"`` (the networks and their targets) into ``loss``.
+
+    Refused with the file and the first offending entries: non-finite weights,
+    and weights that do not fit the networks built from the config (missing,
+    unexpected, or of another shape).
+
+    Examples:
+        >>> import tempfile
+        >>> from agv_torchrl.training import Trainer
+        >>> trainer = Trainer(Config(), tempfile.mkdtemp())
+        >>> state = {"path": Path("last.pt"), "loss": trainer.loss.state_dict()}
+        >>> load_loss_state(trainer.loss, state)
+        >>> _ = state["loss"].pop("_value_estimator.gamma")
+        >>> load_loss_state(trainer.loss, state)
+        Traceback (most recent call last):
+        ...
+        agv_torchrl.training.checkpoint.CheckpointError: the weights in 'last.pt' do not fit ...: _value_estimator.gamma is missing. ...
+    """
+    saved = state["loss"]
+    if not isinstance(saved, Mapping):
+        raise CheckpointError(
+            f'the "loss" of {_where(state)} is a {type(saved).__name__}: expected the state '
+            "dict of the networks, as agv-train writes it"
+        )
+    check_finite(state, "loss")
+    expected = loss.state_dict()
+    problems = [f"{k} is missing" for k in expected if k not in saved]
+    problems += [f"{k} is not a weight of these networks" for k in saved if k not in expected]
+    for key, value in expected.items():
+        found = saved.get(key)
+        if key not in saved or not torch.is_tensor(value):
+            continue
+        if not torch.is_tensor(found):
+            problems.append(f"{key} is a {type(found).__name__}, not a tensor")
+        elif found.shape != value.shape:
+            problems.append(
+                f"{key} has shape {tuple(found.shape)}, the networks take {tuple(value.shape)}"
+            )
+    if not problems:
+        try:
+            loss.load_state_dict(saved)
+            return
+        except (RuntimeError, ValueError, KeyError, TypeError) as err:
+            problems = [f"{type(err).__name__}: {str(err).strip()[:300]}"]
+    more = f" (and {len(problems) - 2} more)" if len(problems) > 2 else ""
+    raise CheckpointError(
+        f"the weights in {_where(state)} do not fit the networks its config builds: "
+        f"{'; '.join(problems[:2])}{more}. The file was altered or its config edited; expected "
+        "a checkpoint written by agv-train with the weights of its own config"
     )
 
 
@@ -387,6 +478,10 @@ def config_of(state: dict) -> Config:
         ) from None
 
 
+#: ``make_env`` overrides that never change the shapes the policy reads and writes
+_SHAPE_FREE = frozenset({"validate_actions", "draw_ahead", "max_steps", "device"})
+
+
 @dataclass
 class TrainedPolicy:
     """A trained policy and the scenario it was trained on.
@@ -417,14 +512,63 @@ class TrainedPolicy:
         As in training and evaluation, episodes last ``max_steps`` steps whether
         or not every AGV has parked (``terminate_on_completion=False``), so
         ``env.rollout(env.max_steps, policy)`` gives whole episodes.
+
+        ``overrides`` replace ``env.*`` fields of the trained scenario, but only
+        where the observations the policy reads and the actions it writes keep
+        the shapes it was trained on (``max_steps`` may change, ``n_agents`` may not).
+
+        Examples:
+            >>> import tempfile
+            >>> from agv_torchrl.training import Trainer
+            >>> run = tempfile.mkdtemp()
+            >>> _ = Trainer(Config(), run).save("untrained")
+            >>> trained = load_checkpoint(run)
+            >>> trained.make_env(max_steps=50).max_steps
+            50
+            >>> trained.make_env(n_agents=4)
+            Traceback (most recent call last):
+            ...
+            ValueError: make_env(n_agents=4): the policy in '...last.pt' was trained with n_agents=2, ... (agents.observation (4, 27) instead of (2, 21); ...). Only overrides that keep them are allowed ...
         """
-        return make_env(
+        env = make_env(
             self.config,
             num_envs=num_envs,
             seed=seed,
             terminate_on_completion=terminate_on_completion,
             **overrides,
         )
+        if set(overrides) - _SHAPE_FREE:  # else no second env to build (a layout's routes)
+            trained = self._shapes(make_env(self.config, num_envs=1, seed=0))
+            now = self._shapes(env)
+            if now != trained:
+                given = ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+                before = ", ".join(f"{k}={getattr(self.config.env, k, None)!r}" for k in overrides)
+                differ = "; ".join(
+                    f"{'.'.join(key)} {now.get(key)} instead of {shape}"
+                    for key, shape in trained.items()
+                    if now.get(key) != shape
+                )
+                source = f" in {str(self.path)!r}" if self.path is not None else ""
+                raise ValueError(
+                    f"make_env({given}): the policy{source} was trained with "
+                    f"{before}, and these overrides change the shapes per world it reads and "
+                    f"writes ({differ}). Only overrides that keep them are allowed (such as "
+                    "max_steps or the rewards); another scenario needs a policy trained on it"
+                )
+        return env
+
+    def _shapes(self, env: AGVEnv) -> dict[tuple, tuple | None]:
+        """Per world (without the batch dimensions), the shapes the policy reads and writes."""
+        specs = {key: env.full_observation_spec.get(key, None) for key in self.policy.in_keys} | {
+            key: env.full_action_spec[key] for key in env.full_action_spec.keys(True, True)
+        }
+        batch = len(env.batch_size)
+        return {
+            (key,) if isinstance(key, str) else tuple(key): (
+                None if spec is None else tuple(spec.shape[batch:])
+            )
+            for key, spec in specs.items()
+        }
 
 
 def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPolicy:
@@ -452,7 +596,7 @@ def load_checkpoint(path: str | Path, *, device: str | None = None) -> TrainedPo
     elif cfg.device.startswith("cuda") and not torch.cuda.is_available():
         cfg.device = "cpu"
     learner = make_learner(cfg, make_env(cfg, num_envs=1, seed=0))
-    learner.loss.load_state_dict(state["loss"])
+    load_loss_state(learner.loss, state)
     learner.loss.actor_network_params.to_module(learner.actor)
     return TrainedPolicy(
         policy=DeterministicPolicy(learner.actor),

@@ -46,7 +46,9 @@ from agv_torchrl.training.checkpoint import (
     FORMAT_VERSION,
     CheckpointError,
     buffer_beside,
+    check_finite,
     check_same_run,
+    load_loss_state,
     read_checkpoint,
     remove_buffer,
     write_best,
@@ -324,7 +326,8 @@ class Trainer:
         The RNG states are restored last, so the next batch starts exactly where
         the interrupted run would have gone on.
         """
-        self.loss.load_state_dict(state["loss"])
+        load_loss_state(self.loss, state)  # refuses weights that are non-finite or do not fit
+        check_finite(state, "optim_actor", "optim_critic")
         self.optim_actor.load_state_dict(state["optim_actor"])
         self.optim_critic.load_state_dict(state["optim_critic"])
         self.counters = Counters.from_dict(state["counters"])

@@ -25,6 +25,7 @@ from agv_torchrl.data import (
     reduce_per_agent,
     reductions,
 )
+from agv_torchrl.data.rank.inputs import priority_values
 
 CAP, BATCH, EPS = 64, 16, 1e-6
 SAMPLERS_AND_REDUCTIONS = (
@@ -311,3 +312,104 @@ class TestGatherTensorStorage:
             got, want = gathering.sample(), indexing.sample()
             assert got["step"].tolist() == want["step"].tolist()
             assert (got["agents", "observation"] == want["agents", "observation"]).all()
+
+
+class TestProportionalInputChecks:
+    """TorchRL's ``PrioritizedSampler`` behind the buffer gets the rank sampler's checks."""
+
+    @staticmethod
+    def proportional(**kwargs) -> PerAgentReplayBuffer:
+        rb = make_replay_buffer("proportional", capacity=16, batch_size=4, **kwargs)
+        rb.extend(TensorDict({"obs": torch.zeros(8, 1)}, [8]))
+        return rb
+
+    @pytest.mark.parametrize(
+        "index,priority,error,match",
+        [
+            # before: accepted, and the next sample failed with "OverflowError: Range
+            # exceeds valid bounds" (NaN) or sampled from a broken sum tree
+            (torch.arange(4), [1.0, float("nan"), 1.0, 1.0], ValueError, r"1 NaN.*for index 1"),
+            (torch.arange(4), [1.0, 1.0, -2.0, 1.0], ValueError, r"1 negative.*-2\.0 for index 2"),
+            (torch.arange(2), [1.0, float("inf")], ValueError, r"1 infinite"),
+            (torch.tensor([3, 12]), [1.0, 1.0], IndexError, r"index 12 holds no entry.*8 entries"),
+            (torch.tensor([99]), [1.0], IndexError, r"index 99 is out of range.*max_capacity=16"),
+            (torch.tensor([-2]), [1.0], IndexError, r"index -2 is out of range"),
+        ],
+    )
+    def test_bad_updates_are_refused_and_change_nothing(self, index, priority, error, match):
+        rb = self.proportional()
+        rb.update_priority(torch.arange(8), torch.arange(1.0, 9.0))
+        tree, top = sum_tree(rb.sampler)[:8], rb.sampler._max_priority[0]
+        with pytest.raises(error, match=match):
+            rb.update_priority(index, torch.tensor(priority))
+        np.testing.assert_array_equal(sum_tree(rb.sampler)[:8], tree)
+        assert rb.sampler._max_priority[0] == top
+        assert rb.sample().shape == (4,)
+        # the same through update_tensordict_priority, with per-AGV values
+        td_error = torch.tensor(priority).unsqueeze(-1).expand(-1, 2)
+        with pytest.raises(error, match=match):
+            rb.update_tensordict_priority(batch_of(index, td_error))
+        np.testing.assert_array_equal(sum_tree(rb.sampler)[:8], tree)
+
+    def test_valid_updates_still_pass(self):
+        rb = self.proportional(eps=0.0, alpha=1.0)
+        rb.update_priority(torch.tensor([-1, 7, 0]), torch.tensor([5.0, 3.0, 2.0]))  # -1: skipped
+        rb.update_priority(torch.tensor(4), 6.0)
+        np.testing.assert_allclose(sum_tree(rb.sampler)[[0, 4, 7]], [2.0, 6.0, 3.0])
+        rb.update_priority(torch.tensor([-1]), torch.tensor([1.0]))  # only "no write"
+        assert rb.sampler._max_priority[0] == 6.0
+
+    @pytest.mark.parametrize(
+        "name,value,match",
+        [
+            ("alpha", float("nan"), r"alpha must be a finite number >= 0, got alpha=nan"),
+            ("alpha", -0.5, r"alpha must be a finite number >= 0, got alpha=-0.5"),
+            ("beta", float("inf"), r"beta must be a finite number >= 0, got beta=inf"),
+            ("eps", float("nan"), r"eps must be a finite number >= 0, got eps=nan"),
+            ("offset", 1.5, r"offset must lie in \[0, 1\], got offset=1.5"),
+        ],
+    )
+    @pytest.mark.parametrize("sampler", ["proportional", "rank", "uniform"])
+    def test_bad_constructor_values_are_refused(self, sampler, name, value, match):
+        # before: make_replay_buffer("proportional", alpha=nan) was accepted
+        with pytest.raises(ValueError, match=match):
+            make_replay_buffer(sampler, capacity=8, batch_size=4, **{name: value})
+
+    @pytest.mark.parametrize("reduction", reductions.TORCHRL_REDUCTIONS)
+    def test_extend_with_per_agent_priorities_reduces_like_the_rank_buffer(self, reduction):
+        # before: "RuntimeError: Failed to update priority of extended data" (TorchRL
+        # reshaped the [8, 2] priorities to the [8] index); the rank buffer reduced them
+        td_error = torch.rand(8, 2, generator=torch.Generator().manual_seed(4)) + 0.1
+        data = batch_of(torch.arange(8), td_error).exclude("index")
+        data["obs"] = torch.zeros(8, 1)
+        by_rank = make_replay_buffer("rank", capacity=16, batch_size=4, reduction=reduction, eps=0)
+        by_rank.extend(data.clone())
+        rb = make_replay_buffer(
+            "proportional", capacity=16, batch_size=4, reduction=reduction, eps=0.0, alpha=1.0
+        )
+        rb.extend(data.clone())
+        np.testing.assert_allclose(
+            sum_tree(rb.sampler)[:8], by_rank.sampler.priorities()[:8].numpy(), rtol=1e-6
+        )
+        np.testing.assert_allclose(
+            sum_tree(rb.sampler)[:8], expected_reduction(td_error.numpy(), reduction), rtol=1e-6
+        )
+
+
+class TestPriorityValuesShapes:
+    def test_a_flattenable_but_wrong_shape_is_refused(self):
+        # before: a [2, 2] priority for 4 indices was silently flattened to [4]
+        reduce = lambda p: reduce_per_agent(p, "max")  # noqa: E731
+        msg = r"a \[n\] or a \[n, \.\.\.\] tensor for n=4 indices, got a tensor of shape \(2, 2\)"
+        with pytest.raises(ValueError, match=msg):
+            priority_values(torch.ones(2, 2), 4, reduce)
+        sampler = RankPrioritizedSampler(8)
+        with pytest.raises(ValueError, match=msg):
+            sampler.update_priority(torch.arange(4), torch.ones(2, 2))
+        assert sampler.size == 0
+        rb = TestProportionalInputChecks.proportional()
+        with pytest.raises(ValueError, match=msg):
+            rb.update_priority(torch.arange(4), torch.ones(2, 2))
+        # the allowed shapes: a number, [n], [n, ...] (reduced), a one-element tensor
+        for priority in (2.0, torch.ones(4), torch.ones(4, 3), torch.ones(4, 1, 2), torch.ones(1)):
+            assert priority_values(priority, 4, reduce).shape == (4,)

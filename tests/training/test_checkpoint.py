@@ -282,6 +282,7 @@ class TestSafeLoading:
         [
             (b"", "cannot be read as a checkpoint"),
             (b"\x80\x04not a pickle at all", "cannot be read as a checkpoint"),
+            (b"hello world\n", r"cannot be read as a checkpoint \(KeyError"),  # a text file
             ("half", "cannot be read as a checkpoint"),
             ("no_config", "lacks config"),
             ("not_a_dict", "found a list"),
@@ -306,6 +307,68 @@ class TestSafeLoading:
         cfg.resume = str(path)
         with pytest.raises(CheckpointError, match=match):
             Trainer(cfg, tmp_path / "elsewhere")
+
+
+def _untrained(tiny_config, run: Path, **sections) -> tuple[Path, dict]:
+    path = Trainer(tiny_config(**sections), run).save("untrained")
+    return path, torch.load(path, weights_only=True)
+
+
+class TestBadWeights:
+    """Weights that are not finite or do not fit the config are refused, naming the file."""
+
+    def _refused(self, tiny_config, path, match, **sections):
+        with pytest.raises(CheckpointError, match=match) as err:
+            load_checkpoint(path)
+        assert str(path) in str(err.value)
+        cfg = tiny_config(**sections)
+        cfg.resume = str(path)
+        with pytest.raises(CheckpointError, match=match):
+            Trainer(cfg, path.parent / "elsewhere")
+        return str(err.value)
+
+    def test_weights_of_another_n_agents_are_refused(self, tiny_config, tmp_path):
+        _, state = _untrained(tiny_config, tmp_path / "run")
+        state["config"]["env"]["n_agents"] = 4
+        torch.save(state, tmp_path / "edited.pt")
+        message = self._refused(
+            tiny_config, tmp_path / "edited.pt", "do not fit the networks", env={"n_agents": 4}
+        )
+        assert "has shape (2, 64, 21), the networks take (4, 64, 27)" in message
+
+    def test_missing_weights_are_refused_by_name(self, tiny_config, tmp_path):
+        _, state = _untrained(tiny_config, tmp_path / "run")
+        dropped = [k for k in state["loss"] if k.startswith("value_network_params")][:3]
+        for key in dropped:
+            del state["loss"][key]
+        torch.save(state, tmp_path / "dropped.pt")
+        message = self._refused(tiny_config, tmp_path / "dropped.pt", "do not fit the networks")
+        assert f"{dropped[0]} is missing" in message and "(and 1 more)" in message
+
+    @pytest.mark.parametrize("value", [float("nan"), float("inf")])
+    def test_non_finite_weights_are_refused(self, tiny_config, tmp_path, value):
+        _, state = _untrained(tiny_config, tmp_path / "run")
+        key = next(k for k in state["loss"] if k.startswith("actor_network_params"))
+        state["loss"][key].view(-1)[5] = value
+        torch.save(state, tmp_path / "diverged.pt")
+        message = self._refused(tiny_config, tmp_path / "diverged.pt", "holds non-finite values")
+        assert f"loss.{key} has 1 NaN or infinite" in message
+
+    def test_make_env_refuses_overrides_that_change_the_policy_s_shapes(
+        self, tiny_config, tmp_path
+    ):
+        path, state = _untrained(tiny_config, tmp_path / "run")
+        trained = load_checkpoint(path)
+        with pytest.raises(ValueError, match=r"make_env\(n_agents=4\): the policy in") as err:
+            trained.make_env(num_envs=2, n_agents=4)
+        assert str(path) in str(err.value) and "trained with n_agents=2" in str(err.value)
+        assert "agents.observation (4, 27) instead of (2, 21)" in str(err.value)
+        n_obstacles = state["config"]["env"]["n_obstacles"]
+        with pytest.raises(ValueError, match=f"trained with n_obstacles={n_obstacles}"):
+            trained.make_env(n_obstacles=n_obstacles + 2)  # more obstacles observed
+        env = trained.make_env(num_envs=2, max_steps=40)  # the shapes stay: allowed
+        assert env.max_steps == 40
+        assert trained.policy(env.reset())["agents", "action"].shape == (2, 2, 10)
 
 
 class TestSmallRunDirectories:

@@ -51,7 +51,27 @@ def flat_index(index: Any, storage: Storage | None) -> np.ndarray:
 def priority_values(
     priority: Any, n: int, reduce: Callable[[torch.Tensor], torch.Tensor]
 ) -> np.ndarray:
-    """``priority`` as ``n`` float64 values: a number is repeated, ``[n, ...]`` is reduced."""
+    """``priority`` as ``n`` float64 values: a number is repeated, ``[n, ...]`` is reduced.
+
+    A number (or a one-element tensor) is repeated, a ``[n]`` tensor read as it
+    is and a ``[n, ...]`` tensor reduced over its trailing dimensions with
+    ``reduce``. Any other shape is refused, even one with ``n`` elements: a
+    ``[2, 2]`` priority for 4 indices is not flattened (which would pair the
+    values with the indices in an order nothing promises).
+
+    Raises:
+        TypeError: for complex or boolean priorities.
+        ValueError: for any other shape.
+
+    Examples:
+        >>> reduce = lambda p: p.max(dim=1).values
+        >>> priority_values(torch.tensor([[1.0, 3.0], [2.0, 0.0]]), 2, reduce).tolist()
+        [3.0, 2.0]
+        >>> priority_values(torch.ones(2, 2), 4, reduce)
+        Traceback (most recent call last):
+        ...
+        ValueError: priority should be a number, a [n] or a [n, ...] tensor for n=4 indices, got a tensor of shape (2, 2)
+    """
     if type(priority) is float:
         # the writer's default priority; as torch.as_tensor would read it (float32)
         if abs(priority) <= _FLOAT32_MAX:  # (the usual case: no overflow to silence)
@@ -79,8 +99,6 @@ def priority_values(
     if p.ndim >= 1 and p.shape[0] == n:
         if p.ndim > 1:
             p = reduce(p)
-    elif p.numel() == n:
-        p = p.reshape(n)
     else:
         raise ValueError(
             f"priority should be a number, a [n] or a [n, ...] tensor for n={n} "
@@ -105,12 +123,51 @@ def check_values(value: np.ndarray, idx: np.ndarray) -> None:
     )
 
 
-def check_filled(idx: np.ndarray, slot: np.ndarray, filled: int) -> None:
+def check_range(idx: np.ndarray, max_capacity: int) -> np.ndarray | None:
+    """Raises an ``IndexError`` unless every index is ``-1`` or lies in ``[0, max_capacity)``.
+
+    ``-1`` is TorchRL's "no write" index (``MaxValueWriter``): it is skipped.
+
+    Returns:
+        ``None`` when every index is kept, else the boolean mask of the kept
+        (non ``-1``) indices.
+
+    Examples:
+        >>> check_range(np.array([0, 3]), 4) is None
+        True
+        >>> check_range(np.array([-1, 3]), 4).tolist()
+        [False, True]
+        >>> check_range(np.array([1, 4]), 4)
+        Traceback (most recent call last):
+        ...
+        IndexError: index 4 is out of range for a sampler of max_capacity=4 (1 such indices)
+    """
+    if idx.shape[0] == 0:
+        return None
+    low, high = int(idx.min()), int(idx.max())
+    if low < -1:
+        raise IndexError(
+            f"index {int(idx[idx < -1][0])} is out of range for a sampler of max_capacity="
+            f"{max_capacity} (indices are 0..{max_capacity - 1}; -1 means "
+            "'no write' and is skipped)"
+        )
+    if high >= max_capacity:
+        bad = idx[idx >= max_capacity]
+        raise IndexError(
+            f"index {int(bad[0])} is out of range for a sampler of max_capacity="
+            f"{max_capacity} ({len(bad)} such indices)"
+        )
+    return None if low >= 0 else idx >= 0
+
+
+def check_filled(idx: np.ndarray, slot: np.ndarray | None, filled: int) -> None:
     """Raises an ``IndexError`` unless every index holds an entry of a storage of ``filled``.
 
     An index holds an entry when the sampler has registered it (``slot != -1``)
     or the storage has filled it (``idx < filled``: a storage filled without
-    the sampler is synced at the next sample).
+    the sampler is synced at the next sample). With ``slot=None`` (a sampler
+    that registers nothing, such as TorchRL's ``PrioritizedSampler``) only the
+    storage counts.
 
     Examples:
         >>> slot = np.array([5, 7, -1, -1])
@@ -120,7 +177,9 @@ def check_filled(idx: np.ndarray, slot: np.ndarray, filled: int) -> None:
         ...
         IndexError: index 3 holds no entry: the storage holds 2 entries (update_priority sets the priority of stored entries; entries are added by extending the buffer); no priority was changed
     """
-    empty = (slot[idx] == -1) & (idx >= filled)
+    empty = idx >= filled
+    if slot is not None:
+        empty &= slot[idx] == -1
     if empty.any():
         raise IndexError(
             f"index {int(idx[np.flatnonzero(empty)[0]])} holds no entry: the storage holds "
