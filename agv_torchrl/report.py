@@ -18,13 +18,20 @@ log = logging.getLogger("agv_torchrl.report")
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="agv-report", description=__doc__.split("\n")[0])
     parser.add_argument("sweep_dir", help="a multirun directory written by agv-train -m")
-    parser.add_argument("--window", type=int, default=500, help="moving-average window (episodes)")
-    parser.add_argument("--band", type=float, default=0.05, help="plateau band (fraction of range)")
+    parser.add_argument(
+        "--window", type=int, default=500, help="moving-average window in episodes (default 500)"
+    )
+    parser.add_argument(
+        "--band",
+        type=float,
+        default=0.05,
+        help="plateau band, a fraction of the range (default 0.05)",
+    )
     parser.add_argument(
         "--final-fraction",
         type=float,
         default=0.2,
-        help="share of training that defines the plateau",
+        help="share of training that defines the plateau (default 0.2)",
     )
     parser.add_argument(
         "--bootstrap-reps",
@@ -46,6 +53,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.bootstrap_reps < 1:
         parser.error(f"--bootstrap-reps {args.bootstrap_reps}: expected an integer >= 1")
+    if not 0 <= args.bootstrap_seed < 2**32:
+        parser.error(f"--bootstrap-seed {args.bootstrap_seed}: expected an integer in [0, 2**32)")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         report = write_report(
@@ -60,7 +69,8 @@ def main(argv: list[str] | None = None) -> None:
     except (FileNotFoundError, ValueError) as err:
         parser.exit(2, f"agv-report: error: {err}\n")
     log.info(
-        "wrote %s (and table3.csv, table4.csv, figure_*agv.png, rliable.csv, marl_eval.json)",
+        "wrote %s (and table3.csv, table4.csv, figure_*agv.png, rliable.csv, rliable.json, "
+        "rliable_*.png, marl_eval.json)",
         report,
     )
 

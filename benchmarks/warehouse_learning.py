@@ -38,7 +38,12 @@ import torch
 from agv_torchrl.analysis.report import mean_ci
 from agv_torchrl.config import compose_config
 from agv_torchrl.training.builders import make_env, make_learner
-from agv_torchrl.training.checkpoint import DeterministicPolicy, config_of, read_checkpoint
+from agv_torchrl.training.checkpoint import (
+    DeterministicPolicy,
+    config_of,
+    load_loss_state,
+    read_checkpoint,
+)
 
 sys.path.insert(0, str(Path(__file__).parent))
 from safety import Shielded  # noqa: E402 (the benchmarks' shared wrapper)
@@ -76,7 +81,7 @@ def policy_on(state: dict, preset: str | None):
         rules = {name: getattr(cfg.env, name) for name in RULES}
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(env, **rules, action_mask=False))
     learner = make_learner(cfg, make_env(cfg, num_envs=1, seed=0))
-    learner.loss.load_state_dict(state["loss"])
+    load_loss_state(learner.loss, state)  # a layout whose shapes differ is named
     learner.loss.actor_network_params.to_module(learner.actor)
     return DeterministicPolicy(learner.actor), cfg
 

@@ -433,7 +433,11 @@ def write_report(
     """
     sweep = Path(sweep)
     if not sweep.is_dir():
-        raise FileNotFoundError(f"sweep directory {str(sweep)!r} does not exist")
+        what = "is a file" if sweep.exists() else "does not exist"
+        raise FileNotFoundError(
+            f"sweep directory {str(sweep)!r} {what}: expected the directory of a multirun "
+            "(hydra.sweep.dir of agv-train -m) or of one run"
+        )
     runs = find_runs(sweep)
     # a run without its final evaluation is unfinished (or crashed): listed, not counted
     usable = [r for r in runs if r.metrics is not None and r.final_eval is not None]

@@ -34,7 +34,7 @@ seeded by ``seed`` (and its previous state restored afterwards), one algorithm
 or pair at a time, so a number does not depend on which other algorithms the
 sweep holds.
 
-`rliable` is optional (``pip install 'agv-torchrl[rliable]'``): without it
+`rliable` is optional (``pip install -e '.[rliable]'`` in the checkout): without it
 :func:`rliable_report` says how to get it and the rest of the report is
 unchanged.
 """
@@ -73,7 +73,7 @@ DEFAULT_SEED = 0
 CONFIDENCE = 0.95
 #: the thresholds of the coverage performance profile
 COVERAGE_TAUS = np.linspace(0.0, 1.0, 101)
-INSTALL_HINT = "pip install 'agv-torchrl[rliable]'"
+INSTALL_HINT = "pip install -e '.[rliable]' in the agv_torchrl checkout"
 #: the columns of ``rliable.csv`` (see :func:`stats_rows`)
 CSV_COLUMNS = (
     "n_agents",

@@ -12,7 +12,7 @@ def parallel_env(render_mode: str | None = None, **kwargs: Any):
 
     :func:`agv_torchrl.envs.pettingzoo_env.parallel_env`, imported when called
     (PettingZoo is the ``pettingzoo`` extra: without it this raises an
-    ``ImportError`` naming ``pip install 'agv-torchrl[pettingzoo]'``).
+    ``ImportError`` naming ``pip install -e '.[pettingzoo]'`` in the checkout).
     """
     from agv_torchrl.envs import pettingzoo_env
 

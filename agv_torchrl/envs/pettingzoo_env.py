@@ -5,7 +5,7 @@ parallel env, :func:`env` its AEC version (``parallel_to_aec`` with PettingZoo's
 order-enforcing wrapper), :func:`raw_env` the unwrapped AEC one. It drives one
 world of the same simulation code, so there is no second copy of the physics.
 
-This module needs the ``pettingzoo`` extra (``pip install 'agv-torchrl[pettingzoo]'``);
+This module needs the ``pettingzoo`` extra (``pip install -e '.[pettingzoo]'`` in the checkout);
 it imports without it, and building an env then raises an ``ImportError`` that
 says so.
 """
@@ -31,7 +31,7 @@ except ModuleNotFoundError:  # the face needs the extra; the module stays import
 else:
     _PETTINGZOO = True
 
-INSTALL_HINT = "pip install 'agv-torchrl[pettingzoo]'"
+INSTALL_HINT = "pip install -e '.[pettingzoo]' in the agv_torchrl checkout"
 _FIXED = ("num_envs", "continuous_actions", "categorical_actions")
 
 

@@ -289,7 +289,7 @@ class Trainer:
         if backend in ("tensorboard", "wandb") and importlib.util.find_spec(backend) is None:
             raise ImportError(
                 f"logger.backend={backend!r} needs the {backend!r} package: "
-                f"pip install 'agv-torchrl[{backend}]' (or use logger=csv)"
+                f"pip install -e '.[{backend}]' in the agv_torchrl checkout (or use logger=csv)"
             )
         name = f"{self.cfg.algo.name}_seed{self.cfg.seed}"
         if backend == "wandb":
@@ -536,6 +536,18 @@ class Trainer:
         from tqdm.auto import tqdm
 
         cfg = self.cfg
+        budget = cfg.train.episodes * self.env.max_steps  # transitions of the whole run
+        if budget < cfg.train.start_after:
+            log.warning(
+                "train.episodes=%d collects %d transitions (episodes x env.max_steps), fewer "
+                "than the %d that learning waits for (train.learning_starts; by default "
+                "train.batch_size * 25): this run will not update the networks. Raise "
+                "train.episodes to at least %d, or lower train.learning_starts",
+                cfg.train.episodes,
+                budget,
+                cfg.train.start_after,
+                -(-cfg.train.start_after // self.env.max_steps),
+            )
         # SIGUSR2: what submitit sends before a SLURM time limit (POSIX only)
         stops = [signal.SIGINT, signal.SIGTERM]
         if hasattr(signal, "SIGUSR2"):

@@ -121,6 +121,24 @@ class TestReport:
         assert exit_info.value.code == 2
         assert "no runs" in capsys.readouterr().err
 
+    @pytest.mark.parametrize(
+        ("args", "said"),
+        [
+            (
+                ["FILE"],
+                "is a file: expected the directory of a multirun",
+            ),  # before: "does not exist"
+            (["DIR", "--bootstrap-seed", "-1"], "--bootstrap-seed -1: expected an integer in"),
+        ],
+    )
+    def test_cli_names_a_bad_argument(self, tmp_path, capsys, args, said):
+        (tmp_path / "file").write_text("")
+        paths = {"FILE": str(tmp_path / "file"), "DIR": str(tmp_path)}
+        with pytest.raises(SystemExit) as exit_info:
+            main([paths.get(a, a) for a in args])
+        assert exit_info.value.code == 2
+        assert said in capsys.readouterr().err
+
     def test_an_eval_json_from_another_evaluation_is_not_table_4(self, sweep, tmp_path):
         copy = tmp_path / "sweep"
         shutil.copytree(sweep / "single_agv" / "ddpg" / "seed0", copy / "ddpg" / "seed0")

@@ -256,7 +256,10 @@ def test_without_rliable_the_report_says_how_to_get_it(sweep, monkeypatch):
     assert "rliable" in rliable_unavailable()
     text = write_report(sweep, window=4).read_text()
     section = text.split("## Robust statistics (rliable)")[1].split("\n## Figures")[0]
-    assert "pip install 'agv-torchrl[rliable]'" in section and "Not computed" in section
+    assert (
+        "pip install -e '.[rliable]' in the agv_torchrl checkout" in section
+        and "Not computed" in section
+    )
     assert "## Table 3" in text and "## Table 4" in text and "## Figures" in text
     assert not list(sweep.glob("rliable*"))
     assert (sweep / "marl_eval.json").is_file()  # the export does not need rliable
@@ -320,5 +323,8 @@ def test_a_broken_rliable_install_is_said_not_raised(monkeypatch, tmp_path):
     monkeypatch.setattr(builtins, "__import__", arch_under_pandas_3)
     assert rliable_unavailable().startswith("TypeError: deprecate_kwarg()")
     section = "\n".join(rliable_report([], tmp_path))
-    assert "TypeError" in section and "pip install 'agv-torchrl[rliable]'" in section
+    assert (
+        "TypeError" in section
+        and "pip install -e '.[rliable]' in the agv_torchrl checkout" in section
+    )
     assert list(tmp_path.iterdir()) == []

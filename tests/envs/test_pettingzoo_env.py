@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import re
 import sys
 import warnings
 
@@ -209,10 +210,10 @@ class TestWithoutPettingZoo:
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         for make in (module.parallel_env, module.env, module.raw_env):
-            with pytest.raises(ImportError, match=r"pip install 'agv-torchrl\[pettingzoo\]'"):
+            with pytest.raises(ImportError, match=re.escape("pip install -e '.[pettingzoo]'")):
                 make(n_agents=2)
 
     def test_the_envs_entry_point_too(self, monkeypatch):
         monkeypatch.setattr(face, "_PETTINGZOO", False)
-        with pytest.raises(ImportError, match=r"agv-torchrl\[pettingzoo\]"):
+        with pytest.raises(ImportError, match=re.escape("pip install -e '.[pettingzoo]'")):
             parallel_env(n_agents=2)

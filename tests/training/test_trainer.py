@@ -116,6 +116,20 @@ class TestTrainer:
         assert state["counters"]["episode"] == 8
 
 
+def test_a_budget_below_the_learning_start_is_warned_about(tiny_config, tmp_path, caplog):
+    # 8 episodes x 25 steps = 200 transitions, learning waits for 1000: no update at all
+    cfg = tiny_config(train={"learning_starts": 1000}, eval={"interval": 0, "final_episodes": 0})
+    with caplog.at_level("WARNING", logger="agv_torchrl.training.trainer"):
+        summary = Trainer(cfg, tmp_path).train()
+    assert summary["updates"] == 0
+    assert "this run will not update the networks" in caplog.text
+    assert "train.episodes to at least 40" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="agv_torchrl.training.trainer"):
+        Trainer(tiny_config(eval={"interval": 0, "final_episodes": 0}), tmp_path / "b").train()
+    assert "will not update" not in caplog.text
+
+
 class TestLoggers:
     @pytest.mark.parametrize("backend", ["csv", "tensorboard", "wandb"])
     def test_torchrl_logger_receives_the_scalars(self, tiny_config, tmp_path, backend, monkeypatch):
