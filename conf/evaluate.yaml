@@ -15,6 +15,15 @@ device: null           # default: the run's device
 hydra:
   help:
     app_name: agv-eval
+    # agv-eval's own keys only (the config groups beside it in conf/ are agv-train's)
+    template: |-
+      agv-eval: evaluates a checkpoint of agv-train on held-out worlds (eval.json, eval.gif)
+
+      Usage: agv-eval checkpoint=PATH [episodes=N] [seed=S] [gif_episodes=K] [out_dir=DIR] [device=D]
+
+      == Config ==
+      $CONFIG
+      Powered by Hydra (https://hydra.cc); agv-eval --hydra-help lists Hydra's own options.
   output_subdir: null
   run:
     dir: .

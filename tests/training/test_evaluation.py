@@ -106,6 +106,15 @@ class TestEvaluate:
             timeout=300,
         )
         assert typo.returncode == 1 and "did you mean episodes?" in typo.stderr
+        # --help lists agv-eval's own keys, not agv-train's config groups beside them
+        shown = subprocess.run(
+            [sys.executable, "-m", "agv_torchrl.evaluate", "--help"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        ).stdout
+        assert "Usage: agv-eval checkpoint=PATH" in shown and "gif_episodes: 3" in shown
+        assert "algo" not in shown
 
 
 @pytest.mark.parametrize(
