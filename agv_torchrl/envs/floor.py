@@ -17,12 +17,15 @@ A layout whose stations cannot all be reached is refused, naming the stations
 cut off: every goal slot must lie in the region of the free area (the points
 ``clearance`` clear of shelves and walls, where the spawn slots lie) that holds
 the most spawn slots (:func:`free_regions`, on a grid of ``clearance / 3`` cells).
+Spawn slots in other regions (pockets with no station) are left out of the
+starts, with a warning.
 
 Every query is batched over worlds and AGVs. See ``docs/envs/warehouse.md``.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 
@@ -31,6 +34,8 @@ import torch
 from agv_torchrl.envs.layout import Layout, cast_rays, rect_gap
 
 __all__ = ["Floor", "free_regions"]
+
+log = logging.getLogger(__name__)
 
 #: a rectangle far outside any floor: the padding of the lookup of nearby rectangles
 _FAR = (1.0e4, 1.0e4, 1.0e4 + 1.0, 1.0e4 + 1.0)
@@ -159,11 +164,30 @@ class Floor:
         stations: torch.Tensor,
         clearance: float,
     ) -> None:
-        """Refuses stations with a goal slot outside the free region of the most spawn slots."""
+        """Refuses stations with a goal slot outside the free region of the most spawn slots.
+
+        Spawn slots outside that region (a pocket of the floor with no station,
+        from which no task could be reached) are left out of ``start_slots``,
+        with a warning that says how many and where.
+        """
         region = free_regions(self.layout, torch.cat((starts, goals)), clearance)
         start_region, goal_region = region[: len(starts)], region[len(starts) :]
         weight = torch.bincount(start_region if len(starts) else goal_region)
         main = int(weight.argmax())
+        stray = start_region != main  # [S0]
+        if bool(stray.any()):
+            x, y = (round(v, 6) for v in starts[stray][0].tolist())
+            log.warning(
+                "layout %r: %d of its %d spawn slots (e.g. at (%s, %s)) lie in parts of the "
+                "floor that no station can be reached from; AGVs start only in the %d others",
+                self.layout.name,
+                int(stray.sum()),
+                len(starts),
+                x,
+                y,
+                int((~stray).sum()),
+            )
+            self.start_slots = starts[~stray].to(self.device)
         off = goal_region != main  # [G]
         if not bool(off.any()):
             return

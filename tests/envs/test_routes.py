@@ -120,6 +120,25 @@ class TestReachability:
         )
         assert warehouse(opened, n_agents=2, num_envs=1).floor.n_stations == 3
 
+    def test_spawn_slots_in_a_pocket_without_a_station_are_left_out(self, tmp_path, caplog):
+        from agv_torchrl.envs.layout import Layout
+
+        walls = [
+            [-0.6, -0.6, -0.5, 0.6],
+            [0.5, -0.6, 0.6, 0.6],
+            [-0.6, 0.5, 0.6, 0.6],
+            [-0.6, -0.6, 0.6, -0.5],
+        ]  # a closed box with no station in it: an AGV starting inside could reach nothing
+        pocket = Layout(
+            4.0, 3.0, rectangles=walls, pick=[[-1.5, 0.0]], drop=[[1.5, 0.0]], name="pocket"
+        )
+        with caplog.at_level("WARNING", logger="agv_torchrl.envs.floor"):
+            floor = warehouse(pocket, n_agents=2, num_envs=1).floor
+        inside = (floor.start_slots.abs() < 0.5).all(-1)
+        assert len(floor.start_slots) > 0 and not bool(inside.any())
+        assert bool((floor.slots.abs() < 0.5).all(-1).any())  # the box does hold free slots
+        assert "layout 'pocket':" in caplog.text and "AGVs start only in the" in caplog.text
+
     @pytest.mark.parametrize(
         "layout",
         [
@@ -130,8 +149,11 @@ class TestReachability:
             "warehouse_small_grid",
         ],
     )
-    def test_every_built_in_layout_still_builds(self, layout):
-        assert warehouse(layout, n_agents=2, num_envs=1).floor.n_stations >= 2
+    def test_every_built_in_layout_still_builds(self, layout, caplog):
+        with caplog.at_level("WARNING", logger="agv_torchrl.envs.floor"):
+            floor = warehouse(layout, n_agents=2, num_envs=1).floor
+        assert floor.n_stations >= 2
+        assert "spawn slots" not in caplog.text  # no pocket: every spawn slot is kept
 
 
 class TestPathHint:
