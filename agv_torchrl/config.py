@@ -15,6 +15,7 @@ when they are called: importing this module has no side effects.
 from __future__ import annotations
 
 import math
+import re
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -537,7 +538,32 @@ def check_env(env: EnvConfig) -> None:
     try:
         AGVEnv(num_envs=1, **own)  # a 1-world CPU env: about 3 ms
     except ValueError as err:
-        raise ValueError(f"env.{err}") from None
+        raise ValueError(in_section("env", str(err))) from None
+
+
+#: config keys that are handed to components as they are, not inside a section
+TOP_LEVEL_KEYS = ("device", "seed")
+
+
+def in_section(name: str, message: str) -> str:
+    """A component's error ``message`` as the config section ``name`` says it.
+
+    A message that starts with one of the component's arguments (``key=...``)
+    gets the section's prefix; one about ``device`` or ``seed`` (the config's
+    top-level keys) or about no argument at all (a map file, say) is kept.
+
+    Examples:
+        >>> in_section("env", "n_agents=0: expected an integer >= 1")
+        'env.n_agents=0: expected an integer >= 1'
+        >>> in_section("env", "seed=-1: expected an integer >= 0")
+        'seed=-1: expected an integer >= 0'
+        >>> in_section("env", "small.map: not a text map")
+        'small.map: not a text map'
+    """
+    key = re.match(r"([A-Za-z_]\w*)=", message)
+    if key is None or key.group(1) in TOP_LEVEL_KEYS or message.startswith(f"{name}."):
+        return message
+    return f"{name}.{message}"
 
 
 @contextmanager

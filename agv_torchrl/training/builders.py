@@ -7,7 +7,6 @@ the message names the key a user typed.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -18,7 +17,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.data import TensorDictReplayBuffer
 
 from agv_torchrl.baselines import make_teacher
-from agv_torchrl.config import Config
+from agv_torchrl.config import Config, in_section
 from agv_torchrl.data import make_replay_buffer
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.modules import make_actor, make_critic
@@ -48,17 +47,10 @@ def config_section(name: str) -> Iterator[None]:
     try:
         yield
     except ValueError as err:
-        message = str(err)
-        key = re.match(r"([A-Za-z_]\w*)=", message)
-        if key is None or key.group(1) in _TOP_LEVEL_KEYS:
+        message = in_section(name, str(err))
+        if message == str(err):
             raise
-        raise ValueError(
-            message if message.startswith(f"{name}.") else f"{name}.{message}"
-        ) from None
-
-
-#: config keys that the builders hand to components as they are (not in a section)
-_TOP_LEVEL_KEYS = ("device", "seed")
+        raise ValueError(message) from None
 
 
 def make_env(cfg: Config, *, num_envs: int, seed: int, **overrides) -> AGVEnv:
