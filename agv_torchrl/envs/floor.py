@@ -301,8 +301,8 @@ def free_regions(layout: Layout, points: torch.Tensor, clearance: float) -> torc
     least = clearance - cell / math.sqrt(2.0)
     x0, y0, x1, y1 = layout.bounds
     cols, rows = max(1, math.ceil(layout.width / cell)), max(1, math.ceil(layout.height / cell))
-    xs = x0 + (torch.arange(cols, dtype=torch.float64) + 0.5) * cell
-    ys = y0 + (torch.arange(rows, dtype=torch.float64) + 0.5) * cell
+    xs = x0 + (torch.arange(cols, dtype=torch.float64, device="cpu") + 0.5) * cell
+    ys = y0 + (torch.arange(rows, dtype=torch.float64, device="cpu") + 0.5) * cell
     wall = torch.minimum(
         torch.minimum(xs - x0, x1 - xs).unsqueeze(0), torch.minimum(ys - y0, y1 - ys).unsqueeze(1)
     )  # [rows, cols], row 0 at the bottom
@@ -348,4 +348,4 @@ def free_regions(layout: Layout, points: torch.Tensor, clearance: float) -> torc
                             todo.append(there)
             regions += 1
         out.append(label[start])
-    return torch.tensor(out, dtype=torch.int64)
+    return torch.tensor(out, dtype=torch.int64, device="cpu")
