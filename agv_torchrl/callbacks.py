@@ -57,7 +57,8 @@ def unnamed_sweeps(config: DictConfig) -> list[str]:
     ``hydra.job.config.override_dirname.exclude_keys``, the directory pattern
     ``hydra.sweep.subdir`` uses ``hydra.job.override_dirname``, does not name the
     job by its number or id and does not name the key itself. ``env`` and
-    ``algo`` are in the default pattern's path, so they count as named.
+    ``algo`` are in the default pattern's path, and each ``experiment`` preset
+    picks its own env and sweep directory, so they count as named.
 
     Examples:
         >>> from omegaconf import OmegaConf
@@ -78,7 +79,12 @@ def unnamed_sweeps(config: DictConfig) -> list[str]:
         return []
     if "hydra.job.num" in subdir or "hydra.job.id" in subdir:
         return []
-    excluded = set(hydra_cfg.job.config.override_dirname.exclude_keys) - {"env", "algo"}
+    # env and algo are in the default path; each experiment preset names its env (and sweep dir)
+    excluded = set(hydra_cfg.job.config.override_dirname.exclude_keys) - {
+        "env",
+        "algo",
+        "experiment",
+    }
     lines = [str(line) for line in hydra_cfg.overrides.task]
     params = hydra_cfg.sweeper.get("params", None) if "sweeper" in hydra_cfg else None
     lines += [f"{key}={value}" for key, value in (params or {}).items()]

@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 from agv_torchrl.config import check_known_keys, config_dir, exit_on, register_configs
 from agv_torchrl.training import evaluate_checkpoint
 from agv_torchrl.training.checkpoint import CheckpointError
+from agv_torchrl.training.evaluation import check_evaluation_arguments
 
 log = logging.getLogger("agv_torchrl.evaluate")
 
@@ -30,8 +31,11 @@ def _main(cfg: DictConfig) -> dict:
                 "checkpoint=PATH is required: a .pt file written by agv-train "
                 "(RUN/checkpoints/last.pt, best.pt, episode_N.pt) or its run directory RUN"
             )
-    # a missing or corrupt file, an argument out of range (before any work)
-    with exit_on("agv-eval", CheckpointError, FileNotFoundError, ValueError):
+    with exit_on("agv-eval", ValueError):  # an argument out of range, before any work
+        check_evaluation_arguments(
+            episodes=cfg.episodes, seed=cfg.seed, gif_episodes=cfg.gif_episodes, out_dir=cfg.out_dir
+        )
+    with exit_on("agv-eval", CheckpointError, FileNotFoundError):  # a missing or corrupt file
         summary = evaluate_checkpoint(
             cfg.checkpoint,
             episodes=cfg.episodes,

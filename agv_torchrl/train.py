@@ -44,7 +44,8 @@ def _main(cfg: DictConfig) -> float:
     """Trains one run; returns its score, the objective of a sweeper (:func:`_objective`)."""
     from hydra.core.hydra_config import HydraConfig
 
-    with exit_on("agv-train", ValueError):  # a value, and what is allowed: no traceback
+    # a value and what is allowed, or a missing map file: one line, no traceback
+    with exit_on("agv-train", ValueError, FileNotFoundError):
         config = to_config(cfg)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     if config.resume:  # a resumed run goes on in its own directory (metrics.csv continues)

@@ -317,7 +317,13 @@ def _sweep_config(task, subdir="${hydra.job.override_dirname}", params=None):
                 "job": {
                     "config": {
                         "override_dirname": {
-                            "exclude_keys": ["env", "algo", "train.batch_size", "logger"]
+                            "exclude_keys": [
+                                "env",
+                                "algo",
+                                "experiment",
+                                "train.batch_size",
+                                "logger",
+                            ]
                         }
                     }
                 },
@@ -334,6 +340,7 @@ def _sweep_config(task, subdir="${hydra.job.override_dirname}", params=None):
         (["logger=glob(*)", "seed=0,1"], None, None, ["logger"]),
         (["train.batch_size=32", "seed=0,1"], None, None, []),  # fixed, not swept
         (["env=a,b", "algo=x,y"], None, None, []),  # in the default path
+        (["+experiment=paper_single,paper_dual"], None, None, []),  # each names its env
         ([], None, {"train.batch_size": "choice(32, 64)"}, ["train.batch_size"]),  # Optuna's
         (["train.batch_size=32,64"], "${hydra.job.num}", None, []),
         (["train.batch_size=32,64"], "${hydra.job.override_dirname}_${train.batch_size}", None, []),

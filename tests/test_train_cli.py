@@ -82,6 +82,9 @@ class TestCommandLine:
         # the message alone, as docs/configuration.md shows it: no traceback
         assert out.stderr.startswith("agv-train: error: env.n_agents=0: expected an integer")
         assert "Traceback" not in out.stderr
+        nomap = _run(["env=warehouse_map", f"env.layout={tmp_path}/nope.map"], cwd=tmp_path)
+        assert nomap.returncode == 1 and "Traceback" not in nomap.stderr
+        assert nomap.stderr.startswith("agv-train: error: map file ") and "nope.map" in nomap.stderr
 
     @pytest.mark.parametrize("launcher", ["basic", "joblib"])
     def test_multirun_of_two_jobs(self, tmp_path, launcher):

@@ -343,7 +343,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         ):
             if not (0.0 <= value < math.inf):
                 raise ValueError(f"{name}={value!r}: expected a finite value >= 0")
-        if max_target_bearing > math.pi:
+        if max_target_bearing > math.pi + 1e-4:  # pi as written to a few digits is pi
             raise ValueError(
                 f"max_target_bearing={max_target_bearing!r}: expected at most pi (a bearing "
                 "of the target from the initial heading, in radians)"

@@ -16,7 +16,8 @@ the env's device, computed once:
 A layout whose stations cannot all be reached is refused, naming the stations
 cut off: every goal slot must lie in the region of the free area (the points
 ``clearance`` clear of shelves and walls, where the spawn slots lie) that holds
-the most spawn slots (:func:`free_regions`, on a grid of ``clearance / 3`` cells).
+most goal slots (:func:`~agv_torchrl.envs.layout.free_regions`, on a grid of
+``clearance / 3`` cells).
 Spawn slots in other regions (pockets with no station) are left out of the
 starts, with a warning.
 
@@ -27,13 +28,12 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 
 import torch
 
-from agv_torchrl.envs.layout import Layout, cast_rays, rect_gap
+from agv_torchrl.envs.layout import Layout, cast_rays, free_regions, rect_gap
 
-__all__ = ["Floor", "free_regions"]
+__all__ = ["Floor"]
 
 log = logging.getLogger(__name__)
 
@@ -164,16 +164,34 @@ class Floor:
         stations: torch.Tensor,
         clearance: float,
     ) -> None:
-        """Refuses stations with a goal slot outside the free region of the most spawn slots.
+        """Refuses stations with a goal slot outside the free region of most goal slots.
 
-        Spawn slots outside that region (a pocket of the floor with no station,
-        from which no task could be reached) are left out of ``start_slots``,
-        with a warning that says how many and where.
+        The stations' goal slots must all lie in one connected part of the free
+        floor (the one that holds most of them); spawn slots outside it (a pocket
+        of the floor from which no station could be reached) are then left out
+        of ``start_slots``, with a warning that says how many and where.
         """
         region = free_regions(self.layout, torch.cat((starts, goals)), clearance)
         start_region, goal_region = region[: len(starts)], region[len(starts) :]
-        weight = torch.bincount(start_region if len(starts) else goal_region)
-        main = int(weight.argmax())
+        main = int(torch.bincount(goal_region).argmax())
+        off = goal_region != main  # [G]
+        if bool(off.any()):
+            cut = member[off].any(0).nonzero().flatten().tolist()  # the stations of those slots
+            named = []
+            for s in cut:
+                kind, index = ("pick", s) if s < self.n_pick else ("drop", s - self.n_pick)
+                x, y = (round(v, 6) for v in stations[s].tolist())
+                slots = int(member[:, s].sum())
+                lost = int((member[:, s] & off).sum())
+                share = "" if lost == slots else f" ({lost} of its {slots} goal slots)"
+                named.append(f"{kind} station {index} at ({x}, {y}){share}")
+            raise ValueError(
+                f"layout {self.layout.name!r}: {', '.join(named)} cannot be reached from the "
+                f"part of the floor that holds the other stations ({int((~off).sum())} of the "
+                f"{len(goals)} goal slots): no path keeps {clearance:g} m from the shelves and "
+                "walls, so no task between them could be completed; open a passage or move "
+                "the stations"
+            )
         stray = start_region != main  # [S0]
         if bool(stray.any()):
             x, y = (round(v, 6) for v in starts[stray][0].tolist())
@@ -188,24 +206,6 @@ class Floor:
                 int((~stray).sum()),
             )
             self.start_slots = starts[~stray].to(self.device)
-        off = goal_region != main  # [G]
-        if not bool(off.any()):
-            return
-        cut = member[off].any(0).nonzero().flatten().tolist()  # the stations of those slots
-        named = []
-        for s in cut:
-            kind, index = ("pick", s) if s < self.n_pick else ("drop", s - self.n_pick)
-            x, y = (round(v, 6) for v in stations[s].tolist())
-            slots = int(member[:, s].sum())
-            lost = int((member[:, s] & off).sum())
-            share = "" if lost == slots else f" ({lost} of its {slots} goal slots)"
-            named.append(f"{kind} station {index} at ({x}, {y}){share}")
-        raise ValueError(
-            f"layout {self.layout.name!r}: {', '.join(named)} cannot be reached from the free "
-            f"area where the AGVs start (the region of {int(weight[main])} spawn slots): no "
-            f"path there keeps {clearance:g} m from the shelves and walls, so no task at "
-            "those stations could be completed; open a passage or move the stations"
-        )
 
     # ------------------------------------------------------------- queries
     def near_rectangles(self, points: torch.Tensor) -> torch.Tensor:
@@ -276,76 +276,3 @@ class Floor:
         count = self.station_counts[station]
         k = (u * count).long().clamp_max(count - 1)  # u < 1: k < count already, kept for 1 - ulp
         return self.goal_slots[self.station_slots[station, k]]
-
-
-def free_regions(layout: Layout, points: torch.Tensor, clearance: float) -> torch.Tensor:
-    """``[N]`` (int64): the connected region of the free area each point ``[N, 2]`` lies in.
-
-    The free area is the floor's points at least ``clearance`` from shelves and
-    walls. It is approximated on a grid of ``cell = clearance / 3`` cells: a
-    cell is open when its centre keeps ``clearance - cell / sqrt(2)`` (so the
-    cell of any point at least ``clearance`` clear is open, and a step between
-    8-neighbouring open cells stays more than ``clearance / 2`` clear: no step
-    crosses a shelf), and regions are 8-connected open cells. Each point, which
-    should keep ``clearance`` itself, takes the region of its cell; regions are
-    numbered in the order of the points that first reach them.
-
-    Examples:
-        >>> lay = Layout(3.0, 1.0, rectangles=[[-0.1, -0.5, 0.1, 0.5]])  # a full-height wall
-        >>> free_regions(lay, torch.tensor([[-1.0, 0.0], [-0.5, 0.2], [1.0, 0.0]]), 0.1).tolist()
-        [0, 0, 1]
-    """
-    if not (clearance > 0 and math.isfinite(clearance)):
-        raise ValueError(f"clearance={clearance!r}: expected a positive finite number")
-    cell = clearance / 3
-    least = clearance - cell / math.sqrt(2.0)
-    x0, y0, x1, y1 = layout.bounds
-    cols, rows = max(1, math.ceil(layout.width / cell)), max(1, math.ceil(layout.height / cell))
-    xs = x0 + (torch.arange(cols, dtype=torch.float64, device="cpu") + 0.5) * cell
-    ys = y0 + (torch.arange(rows, dtype=torch.float64, device="cpu") + 0.5) * cell
-    wall = torch.minimum(
-        torch.minimum(xs - x0, x1 - xs).unsqueeze(0), torch.minimum(ys - y0, y1 - ys).unsqueeze(1)
-    )  # [rows, cols], row 0 at the bottom
-    shut = wall < least
-    for xa, ya, xb, yb in layout.rectangles.tolist():
-        # the cells whose centre can lie within ``least`` of this rectangle
-        c0, c1 = (
-            max(0, math.floor((xa - least - x0) / cell)),
-            min(cols, math.ceil((xb + least - x0) / cell) + 1),
-        )
-        r0, r1 = (
-            max(0, math.floor((ya - least - y0) / cell)),
-            min(rows, math.ceil((yb + least - y0) / cell) + 1),
-        )
-        if c0 >= c1 or r0 >= r1:
-            continue
-        dx = torch.clamp(torch.maximum(xa - xs[c0:c1], xs[c0:c1] - xb), min=0.0)
-        dy = torch.clamp(torch.maximum(ya - ys[r0:r1], ys[r0:r1] - yb), min=0.0)
-        gap = torch.hypot(dx.unsqueeze(0), dy.unsqueeze(1))
-        shut[r0:r1, c0:c1] |= gap < least
-    points = points.detach().to("cpu", torch.float64)
-    col = ((points[:, 0] - x0) / cell).floor().long().clamp(0, cols - 1)
-    row = ((points[:, 1] - y0) / cell).floor().long().clamp(0, rows - 1)
-    shut[row, col] = False  # a point's own cell (open already, but for rounding)
-    open_ = (~shut).reshape(-1).tolist()
-    label = [-1] * (rows * cols)
-    steps = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
-    regions = 0
-    out = []
-    for start in (row * cols + col).tolist():
-        if label[start] < 0:
-            label[start] = regions
-            todo = deque([start])
-            while todo:
-                here = todo.popleft()
-                r, c = divmod(here, cols)
-                for dr, dc in steps:
-                    rr, cc = r + dr, c + dc
-                    if 0 <= rr < rows and 0 <= cc < cols:
-                        there = rr * cols + cc
-                        if open_[there] and label[there] < 0:
-                            label[there] = regions
-                            todo.append(there)
-            regions += 1
-        out.append(label[start])
-    return torch.tensor(out, dtype=torch.int64, device="cpu")

@@ -24,7 +24,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import os
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -300,7 +302,7 @@ def read_map(path: str | Path, cell_size: float = 0.1) -> Layout:
             positive finite number.
     """
     if not (
-        isinstance(cell_size, (int, float))
+        isinstance(cell_size, numbers.Real)  # numpy's floats too
         and not isinstance(cell_size, bool)
         and math.isfinite(cell_size)
         and cell_size > 0
@@ -470,7 +472,8 @@ def load_layout(spec: None | str | Path | Layout, cell_size: float = 0.1) -> Lay
     A name is one of :data:`LAYOUTS` or of the shipped maps (:func:`shipped_maps`).
     A map read from a file gets one pick station in the free cell nearest the
     middle of its left edge and one drop station nearest the middle of its right
-    edge.
+    edge, both in the largest connected part of its free floor (a room walled
+    off from it holds neither).
 
     Examples:
         >>> load_layout("warehouse_small").name
@@ -505,7 +508,10 @@ def load_layout(spec: None | str | Path | Layout, cell_size: float = 0.1) -> Lay
 
 
 def _free_point_near(layout: Layout, side: float) -> list[float]:
-    """The free cell centre nearest the middle of the left (``side=-1``) or right edge."""
+    """The free cell centre nearest the middle of the left (``side=-1``) or right edge.
+
+    Only the cells of the largest connected part of the free floor are candidates.
+    """
     cell = min(layout.width, layout.height) / 64
     x0, y0, x1, y1 = layout.bounds
     xs = torch.arange(x0 + cell / 2, x1, cell, device="cpu")
@@ -515,6 +521,10 @@ def _free_point_near(layout: Layout, side: float) -> list[float]:
         points = points[(rect_gap(points, layout.rectangles) > cell).all(-1)]
     if not len(points):
         raise ValueError(f"layout {layout.name!r} has no free room for a station")
+    # in the largest connected part of the floor (a map's islands hold no station), so
+    # that the two stations can reach each other
+    region = free_regions(layout, points, cell)
+    points = points[region == torch.bincount(region).argmax()]
     goal = torch.tensor([side * layout.width / 2, 0.0], device="cpu")
     return points[(points - goal).norm(dim=-1).argmin()].tolist()
 
@@ -578,3 +588,107 @@ def draw_layout(layout: Layout, ax=None):
     ax.set_title(layout.name)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=2, frameon=False)
     return ax
+
+
+#: free_regions' answers, by (bounds, shelves, points, clearance): an env with a
+#: layout is built several times per run (the config check, training, evaluation)
+_REGIONS: dict[tuple, torch.Tensor] = {}
+
+
+def free_regions(layout: Layout, points: torch.Tensor, clearance: float) -> torch.Tensor:
+    """``[N]`` (int64, on the host): the connected region of the free area each point ``[N, 2]`` lies in.
+
+    See :func:`_free_regions` (the search); the answer is kept per layout
+    geometry, points and clearance (at most 64 of them), as building a
+    layout's env again asks the same question.
+
+    Examples:
+        >>> lay = Layout(3.0, 1.0, rectangles=[[-0.1, -0.5, 0.1, 0.5]])  # a full-height wall
+        >>> free_regions(lay, torch.tensor([[-1.0, 0.0], [-0.5, 0.2], [1.0, 0.0]]), 0.1).tolist()
+        [0, 0, 1]
+    """
+    host = points.detach().to("cpu", torch.float64)
+    key = (
+        tuple(layout.bounds),
+        layout.rectangles.detach().to("cpu", torch.float64).numpy().tobytes(),
+        host.numpy().tobytes(),
+        float(clearance),
+    )
+    if key not in _REGIONS:
+        if len(_REGIONS) >= 64:
+            _REGIONS.pop(next(iter(_REGIONS)))
+        _REGIONS[key] = _free_regions(layout, host, clearance)
+    return _REGIONS[key].clone()
+
+
+def _free_regions(layout: Layout, points: torch.Tensor, clearance: float) -> torch.Tensor:
+    """``[N]`` (int64): the connected region of the free area each point ``[N, 2]`` lies in.
+
+    The free area is the floor's points at least ``clearance`` from shelves and
+    walls. It is approximated on a grid of ``cell = clearance / 3`` cells: a
+    cell is open when its centre keeps ``clearance - cell / sqrt(2)`` (so the
+    cell of any point at least ``clearance`` clear is open, and a step between
+    8-neighbouring open cells stays more than ``clearance / 2`` clear: no step
+    crosses a shelf), and regions are 8-connected open cells. Each point, which
+    should keep ``clearance`` itself, takes the region of its cell; regions are
+    numbered in the order of the points that first reach them.
+
+    Examples:
+        >>> lay = Layout(3.0, 1.0, rectangles=[[-0.1, -0.5, 0.1, 0.5]])  # a full-height wall
+        >>> free_regions(lay, torch.tensor([[-1.0, 0.0], [-0.5, 0.2], [1.0, 0.0]]), 0.1).tolist()
+        [0, 0, 1]
+    """
+    if not (clearance > 0 and math.isfinite(clearance)):
+        raise ValueError(f"clearance={clearance!r}: expected a positive finite number")
+    cell = clearance / 3
+    least = clearance - cell / math.sqrt(2.0)
+    x0, y0, x1, y1 = layout.bounds
+    cols, rows = max(1, math.ceil(layout.width / cell)), max(1, math.ceil(layout.height / cell))
+    xs = x0 + (torch.arange(cols, dtype=torch.float64, device="cpu") + 0.5) * cell
+    ys = y0 + (torch.arange(rows, dtype=torch.float64, device="cpu") + 0.5) * cell
+    wall = torch.minimum(
+        torch.minimum(xs - x0, x1 - xs).unsqueeze(0), torch.minimum(ys - y0, y1 - ys).unsqueeze(1)
+    )  # [rows, cols], row 0 at the bottom
+    shut = wall < least
+    for xa, ya, xb, yb in layout.rectangles.tolist():
+        # the cells whose centre can lie within ``least`` of this rectangle
+        c0, c1 = (
+            max(0, math.floor((xa - least - x0) / cell)),
+            min(cols, math.ceil((xb + least - x0) / cell) + 1),
+        )
+        r0, r1 = (
+            max(0, math.floor((ya - least - y0) / cell)),
+            min(rows, math.ceil((yb + least - y0) / cell) + 1),
+        )
+        if c0 >= c1 or r0 >= r1:
+            continue
+        dx = torch.clamp(torch.maximum(xa - xs[c0:c1], xs[c0:c1] - xb), min=0.0)
+        dy = torch.clamp(torch.maximum(ya - ys[r0:r1], ys[r0:r1] - yb), min=0.0)
+        gap = torch.hypot(dx.unsqueeze(0), dy.unsqueeze(1))
+        shut[r0:r1, c0:c1] |= gap < least
+    points = points.detach().to("cpu", torch.float64)
+    col = ((points[:, 0] - x0) / cell).floor().long().clamp(0, cols - 1)
+    row = ((points[:, 1] - y0) / cell).floor().long().clamp(0, rows - 1)
+    shut[row, col] = False  # a point's own cell (open already, but for rounding)
+    open_ = (~shut).reshape(-1).tolist()
+    label = [-1] * (rows * cols)
+    steps = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+    regions = 0
+    out = []
+    for start in (row * cols + col).tolist():
+        if label[start] < 0:
+            label[start] = regions
+            todo = deque([start])
+            while todo:
+                here = todo.popleft()
+                r, c = divmod(here, cols)
+                for dr, dc in steps:
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < rows and 0 <= cc < cols:
+                        there = rr * cols + cc
+                        if open_[there] and label[there] < 0:
+                            label[there] = regions
+                            todo.append(there)
+            regions += 1
+        out.append(label[start])
+    return torch.tensor(out, dtype=torch.int64, device="cpu")

@@ -6,15 +6,17 @@ Each raises a ``ValueError`` that names the value and what is allowed.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from agv_torchrl.envs.dynamics import paper_action_table
 
 
 def check_int(name: str, value, minimum: int) -> None:
-    """``value`` must be an ``int`` (not a ``bool``) of at least ``minimum``.
+    """``value`` must be an integer (Python's or numpy's, not a ``bool``) of at least ``minimum``.
 
     Examples:
         >>> check_int("n_agents", 0, 1)
@@ -22,7 +24,7 @@ def check_int(name: str, value, minimum: int) -> None:
         ...
         ValueError: n_agents=0: expected an integer >= 1
     """
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+    if _is_bool(value) or not isinstance(value, numbers.Integral) or value < minimum:
         raise ValueError(f"{name}={value!r}: expected an integer >= {minimum}")
 
 
@@ -35,8 +37,19 @@ def check_bool(name: str, value) -> None:
         ...
         ValueError: path_hint='no': expected True or False
     """
-    if not isinstance(value, bool):
+    if not _is_bool(value):
         raise ValueError(f"{name}={value!r}: expected True or False")
+
+
+def _is_bool(value) -> bool:
+    """Python's and numpy's booleans (``np.True_`` is not a ``bool``).
+
+    Examples:
+        >>> import numpy as np
+        >>> _is_bool(True), _is_bool(np.False_), _is_bool(1), _is_bool(np.int64(1))
+        (True, True, False, False)
+    """
+    return isinstance(value, (bool, np.bool_))
 
 
 def checked_device(device) -> torch.device:

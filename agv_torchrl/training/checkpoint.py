@@ -255,6 +255,8 @@ def read_checkpoint(path: str | Path) -> dict:
                 "was altered), and loading it could run code it contains, so it is refused"
             ) from None
         raise _unreadable(path, err) from None
+    except MemoryError:  # the machine's problem, not the file's
+        raise
     except Exception as err:  # EOFError, BadZipFile, KeyError (a text file), ...: not a checkpoint
         raise _unreadable(path, err) from None
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:

@@ -82,6 +82,26 @@ def default_out_dir(checkpoint: str | Path, seed: int, episodes: int) -> Path:
     return RunDir(run_dir_of(checkpoint)).evaluation(checkpoint, seed, episodes)
 
 
+def check_evaluation_arguments(
+    *, episodes: int, seed: int, gif_episodes: int, out_dir: str | Path | None
+) -> None:
+    """Refuses the arguments of :func:`evaluate_checkpoint` that it could not use, before any work.
+
+    Examples:
+        >>> check_evaluation_arguments(episodes=0, seed=1, gif_episodes=0, out_dir=None)
+        Traceback (most recent call last):
+        ...
+        ValueError: episodes=0: expected an integer >= 1
+    """
+    check_int("episodes", episodes, 1)
+    check_int("gif_episodes", gif_episodes, 0)
+    check_int("seed", seed, 0)
+    if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise ValueError(
+            f"out_dir={str(out_dir)!r} is a file: expected a directory (or a new path)"
+        )
+
+
 def evaluate_checkpoint(
     checkpoint: str | Path,
     *,

@@ -635,6 +635,14 @@ class TestValidation:
         with pytest.raises(ValueError, match=re.escape("device='cuda': torch sees no CUDA")):
             AGVEnv(device="cuda")
 
+    def test_numpy_integers_and_booleans_and_pi_to_four_digits_are_accepted(self):
+        import numpy as np
+
+        env = AGVEnv(
+            num_envs=np.int64(2), seed=np.int64(0), path_hint=np.False_, max_target_bearing=3.1416
+        )
+        assert env.num_envs == 2 and env.path_hint is False
+
     def test_a_step_without_an_action_names_the_entry_and_its_shape(self):
         env = AGVEnv(num_envs=3, n_agents=2)
         # before: AttributeError: 'NoneType' object has no attribute 'shape'

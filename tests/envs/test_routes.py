@@ -83,13 +83,25 @@ def _write_map(path, rows):
 
 
 class TestReachability:
-    def test_stations_cut_off_from_each_other_are_refused(self, tmp_path):
-        # a full-height wall: the pick station (left) and the drop station (right) never meet
-        path = _write_map(tmp_path / "split.map", ["." * 9 + "@@" + "." * 9] * 8)
-        with pytest.raises(ValueError, match=r"'split': drop station 0 at \(0\.9\d*, "):
-            warehouse(path, n_agents=2, num_envs=1, path_hint=True)
-        with pytest.raises(ValueError, match="cannot be reached from the free area"):
-            warehouse(path, n_agents=2, num_envs=1)  # refused with or without routes
+    def test_a_map_s_stations_go_in_its_largest_part(self, tmp_path, caplog):
+        # a walled room at the middle of the left edge, where the pick station would go
+        rows = ["." * 40] * 6 + ["@" * 6 + "." * 34]
+        rows += ["." * 5 + "@" + "." * 34] * 6 + ["@" * 6 + "." * 34] + ["." * 40] * 6
+        path = _write_map(tmp_path / "room.map", rows)
+        with caplog.at_level("WARNING", logger="agv_torchrl.envs.floor"):
+            env = warehouse(path, n_agents=2, num_envs=1, path_hint=True)  # before: refused
+
+        def in_room(points):  # rows 6-13 and columns 0-5 of 0.1 m cells, walls included
+            return (points[:, 0] < 5 * 0.1 - 2.0) & (points[:, 1].abs() < 0.4)
+
+        assert not bool(in_room(env.floor.layout.pick).any())
+        assert "spawn slots" in caplog.text  # the room's slots are left out of the starts
+        assert bool(in_room(env.floor.slots).any())
+        assert not bool(in_room(env.floor.start_slots).any())
+        # a full-height wall: both stations in the same half (the first of two equal ones)
+        split = _write_map(tmp_path / "split.map", ["." * 9 + "@@" + "." * 9] * 8)
+        floor = warehouse(split, n_agents=2, num_envs=1).floor
+        assert (floor.layout.pick[:, 0] < 0).all() and (floor.layout.drop[:, 0] < 0).all()
 
     def test_a_station_walled_in_is_refused_and_the_rest_is_not(self, tmp_path):
         from agv_torchrl.envs.layout import Layout
