@@ -130,13 +130,9 @@ def evaluate_checkpoint(
         The summary: mean and 95% half-width of reward, coverage, collision rate,
         and ``out_dir``.
     """
-    check_int("episodes", episodes, 1)
-    check_int("gif_episodes", gif_episodes, 0)
-    check_int("seed", seed, 0)
-    if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
-        raise ValueError(
-            f"out_dir={str(out_dir)!r} is a file: expected a directory (or a new path)"
-        )
+    check_evaluation_arguments(
+        episodes=episodes, seed=seed, gif_episodes=gif_episodes, out_dir=out_dir
+    )
     trained = load_checkpoint(checkpoint, device=device)
     state_path = trained.path
     scenario = trained.config.env
