@@ -1,6 +1,8 @@
 import json
 import math
 import re
+import subprocess
+import sys
 
 import pytest
 
@@ -52,25 +54,19 @@ class TestEvaluate:
         assert built == [7] and summary["episodes"] == 30
 
     def test_agv_eval_command_line(self, tiny_config, tmp_path):
-        import json
-        import subprocess
-        import sys
+
+        def agv_eval(*args):
+            return subprocess.run(
+                [sys.executable, "-m", "agv_torchrl.evaluate", *args],
+                cwd=tmp_path,
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
 
         Trainer(tiny_config(eval={"final_episodes": 0}), tmp_path).train()
-        out = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "agv_torchrl.evaluate",
-                f"checkpoint={tmp_path}/checkpoints/last.pt",
-                "episodes=20",
-                "seed=3",
-                "gif_episodes=1",
-            ],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=300,
+        out = agv_eval(
+            f"checkpoint={tmp_path}/checkpoints/last.pt", "episodes=20", "seed=3", "gif_episodes=1"
         )
         assert out.returncode == 0, out.stderr[-2000:]
         summary = json.loads(
@@ -78,41 +74,18 @@ class TestEvaluate:
         )
         assert summary["episodes"] == 20 and summary["seed"] == 3
         assert "coverage" in out.stdout and "95% CI" in out.stdout
-        missing = subprocess.run(
-            [sys.executable, "-m", "agv_torchrl.evaluate", f"checkpoint={tmp_path}/nope.pt"],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        missing = agv_eval(f"checkpoint={tmp_path}/nope.pt")
         assert missing.returncode != 0 and "nope.pt" in missing.stderr
         # one line that says what is wrong, no traceback; nothing logged into the working dir
         assert missing.stderr.startswith("agv-eval: error: ") and "Traceback" not in missing.stderr
         assert not (tmp_path / "evaluate.log").exists()
-        bare = subprocess.run(
-            [sys.executable, "-m", "agv_torchrl.evaluate"],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        bare = agv_eval()
         assert bare.returncode == 1 and "checkpoint=PATH is required" in bare.stderr
         # a typo added with + is refused, not ignored (before: the defaults ran, exit code 0)
-        typo = subprocess.run(
-            [sys.executable, "-m", "agv_torchrl.evaluate", f"checkpoint={tmp_path}", "+episode=5"],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
+        typo = agv_eval(f"checkpoint={tmp_path}", "+episode=5")
         assert typo.returncode == 1 and "did you mean episodes?" in typo.stderr
         # --help lists agv-eval's own keys, not agv-train's config groups beside them
-        shown = subprocess.run(
-            [sys.executable, "-m", "agv_torchrl.evaluate", "--help"],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        ).stdout
+        shown = agv_eval("--help").stdout
         assert "Usage: agv-eval checkpoint=PATH" in shown and "gif_episodes: 3" in shown
         assert "algo" not in shown
 
