@@ -54,7 +54,6 @@ class TestEvaluate:
         assert built == [7] and summary["episodes"] == 30
 
     def test_agv_eval_command_line(self, tiny_config, tmp_path):
-
         def agv_eval(*args):
             return subprocess.run(
                 [sys.executable, "-m", "agv_torchrl.evaluate", *args],
