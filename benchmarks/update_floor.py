@@ -7,6 +7,9 @@ ways on one fixed batch, in turns in the same process:
 * ``trainer``: what ``agv-train`` runs, TorchRL's loss module (``MADDPGLoss`` on
   ``DDPGLoss``) and its tensordict plumbing, then the backward pass, gradient
   clipping, both Adam steps and the soft target update;
+* ``trainer_softupdate``: the same with TorchRL's own ``SoftUpdate`` for the
+  target networks instead of the trainer's ``ForeachSoftUpdate`` (the same
+  numbers, one ``torch._foreach_lerp_`` instead of a lerp per tensor);
 * ``plain``: the same operations written directly in torch on the same
   parameters and optimisers (:func:`plain_losses`: no tensordicts, no module
   swaps, no loss-module machinery), which is what any implementation of this
@@ -35,6 +38,7 @@ import time
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
+from torchrl.objectives import SoftUpdate
 
 from agv_torchrl.config import compose_config
 from agv_torchrl.modules import GumbelOneHotCategorical
@@ -170,6 +174,12 @@ def main() -> None:
         losses = trainer.loss(batch)
         step(losses["loss_value"], losses["loss_actor"], trainer.target_updater.step)
 
+    torchrl_soft_update = SoftUpdate(loss, tau=cfg.algo.tau)
+
+    def trainer_softupdate() -> None:
+        losses = trainer.loss(batch)
+        step(losses["loss_value"], losses["loss_actor"], torchrl_soft_update.step)
+
     def plain_soft_update() -> None:
         with torch.no_grad():
             for source, target in pairs:
@@ -180,6 +190,7 @@ def main() -> None:
 
     runs = {
         "trainer": trainer_update,
+        "trainer_softupdate": trainer_softupdate,
         "plain": lambda: step(*plain(batch), plain_soft_update),
     }
     compile_s = None
