@@ -87,3 +87,22 @@ def test_buffer_reads_compares_storages_that_hold_the_same_rows():
     lazy._storage["agents", "observation"][1] += 1.0
     with pytest.raises(AssertionError, match="observation"):
         reads.check_same_reads(storages, index)
+
+
+def test_rays_compares_cast_rays_with_its_pairwise_form_on_a_warehouse_step():
+    rays = _script("rays")
+    env, _ = rays.warehouse_env(8, worlds=4)
+    args, kwargs = rays.ray_inputs(env)
+    assert args[1].shape == (4, 8, env.n_rays) and kwargs["rectangles"].shape[:2] == (4, 8)
+    rays.check_same_readings(args, kwargs)  # the same distances as the code before
+    times = rays.measure(8, worlds=4, rounds=1, per_round=1)
+    assert set(times) == {"rays cast_rays", "rays pairwise", "step cast_rays", "step pairwise"}
+    # a form that reads other distances is caught
+    shifted = dict(kwargs, max_range=kwargs["max_range"] + 1.0)
+    original = rays.pairwise_cast_rays
+    try:
+        rays.pairwise_cast_rays = lambda *a, **k: original(*a, **shifted)
+        with pytest.raises(AssertionError, match="differ"):
+            rays.check_same_readings(args, kwargs)
+    finally:
+        rays.pairwise_cast_rays = original

@@ -197,39 +197,47 @@ def cast_rays(
         >>> cast_rays(torch.zeros(2), torch.tensor([0.0, math.pi]), max_range=5.0, rectangles=box)
         tensor([1., 5.])
     """
-    direction = torch.stack((angles.cos(), angles.sin()), -1)  # [..., K, 2]
-    o = origins.unsqueeze(-2)  # [..., 1, 2]
+    # x and y apart, each ray along the last dimension (not the pair of coordinates):
+    # the same operations on the same numbers as the pairwise form, in fewer, wider kernels
+    dx, dy = angles.cos(), angles.sin()  # [..., K]
+    ox, oy = origins[..., 0:1], origins[..., 1:2]  # [..., 1]
     reading = torch.full(angles.shape, float(max_range), device=angles.device)
     # a zero component is replaced by a tiny one of the same sign: the slab bounds stay finite
-    tiny = torch.where(direction >= 0, 1e-12, -1e-12)
-    safe = torch.where(direction.abs() < 1e-12, tiny, direction)
+    sx, sy = _nonzero(dx), _nonzero(dy)
     if rectangles is not None and rectangles.shape[-2]:
-        boxes = rectangles if rectangles.ndim == 2 else rectangles.unsqueeze(-3)  # [..., 1, R, 4]
-        low = (boxes[..., :2] - o.unsqueeze(-2)) / safe.unsqueeze(-2)  # [..., K, R, 2]
-        high = (boxes[..., 2:] - o.unsqueeze(-2)) / safe.unsqueeze(-2)
-        t_in = torch.minimum(low, high).amax(-1)
-        t_out = torch.maximum(low, high).amin(-1)
-        hit = t_out >= t_in.clamp_min(0.0)
-        t = torch.where(hit, t_in.clamp_min(0.0), math.inf)
-        reading = torch.minimum(reading, t.amin(-1))
+        # each box's edges [..., R, 1] against each ray [..., 1, K]: slab entries [..., R, K]
+        x0, y0, x1, y1 = (rectangles[..., i].unsqueeze(-1) for i in range(4))
+        bx, by, rx, ry = ox.unsqueeze(-1), oy.unsqueeze(-1), sx.unsqueeze(-2), sy.unsqueeze(-2)
+        low_x, high_x = (x0 - bx) / rx, (x1 - bx) / rx
+        low_y, high_y = (y0 - by) / ry, (y1 - by) / ry
+        t_in = torch.maximum(torch.minimum(low_x, high_x), torch.minimum(low_y, high_y))
+        t_out = torch.minimum(torch.maximum(low_x, high_x), torch.maximum(low_y, high_y))
+        t_in = t_in.clamp_min(0.0)
+        t = torch.where(t_out >= t_in, t_in, math.inf)
+        reading = torch.minimum(reading, t.amin(-2))
     if discs is not None and discs.shape[-2]:
-        rel = o.unsqueeze(-2) - discs.unsqueeze(-3)  # [..., 1, M, 2] - centre: origin - c
-        b = (direction.unsqueeze(-2) * rel).sum(-1)  # [..., K, M]
-        r = torch.as_tensor(radius, dtype=rel.dtype, device=rel.device)
-        if r.ndim:
-            r = r.unsqueeze(-2)  # [..., 1, M]
-        c = (rel * rel).sum(-1) - r * r  # [..., 1, M]: < 0 inside
-        disc = b * b - c
+        rel_x, rel_y = ox - discs[..., 0], oy - discs[..., 1]  # [..., M]: origin - centre
+        b = dx.unsqueeze(-1) * rel_x.unsqueeze(-2) + dy.unsqueeze(-1) * rel_y.unsqueeze(-2)
+        r = torch.as_tensor(radius, dtype=rel_x.dtype, device=rel_x.device)
+        c = (rel_x * rel_x + rel_y * rel_y - r * r).unsqueeze(-2)  # [..., 1, M]: < 0 inside
+        disc = b * b - c  # [..., K, M]
         t = -b - disc.clamp_min(0.0).sqrt()
         hit = (disc >= 0) & ((c <= 0) | (t >= 0))
         t = torch.where(c <= 0, 0.0, t)
         reading = torch.minimum(reading, torch.where(hit, t, math.inf).amin(-1))
     if bounds is not None:
-        lo = torch.tensor(bounds[:2], dtype=o.dtype, device=o.device)
-        hi = torch.tensor(bounds[2:], dtype=o.dtype, device=o.device)
-        exit_t = torch.maximum((lo - o) / safe, (hi - o) / safe).amin(-1)
-        reading = torch.minimum(reading, exit_t.clamp_min(0.0))
+        # the edges in the origins' dtype, as numbers of it (not as Python floats)
+        x_min, y_min, x_max, y_max = torch.tensor(bounds, dtype=ox.dtype, device=ox.device)
+        exit_x = torch.maximum((x_min - ox) / sx, (x_max - ox) / sx)
+        exit_y = torch.maximum((y_min - oy) / sy, (y_max - oy) / sy)
+        reading = torch.minimum(reading, torch.minimum(exit_x, exit_y).clamp_min(0.0))
     return reading
+
+
+def _nonzero(component: torch.Tensor) -> torch.Tensor:
+    """``component`` with the entries below 1e-12 in size replaced by +-1e-12 (their sign)."""
+    tiny = torch.where(component >= 0, 1e-12, -1e-12)
+    return torch.where(component.abs() < 1e-12, tiny, component)
 
 
 def merge_blocked(grid: torch.Tensor) -> list[tuple[int, int, int, int]]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from pathlib import Path
 
@@ -354,6 +355,38 @@ class TestRayCasting:
             origin, angle, rects=rects, discs=discs, radius=0.15, bounds=bounds, max_range=3.0
         )
         assert float(got[0]) == pytest.approx(expected, abs=2e-3)
+
+    def test_a_batch_reads_what_each_origin_reads_alone(self):
+        """Per-origin boxes [..., R, 4], discs [..., M, 2] and radii [M] broadcast origin by origin."""
+        g = torch.Generator().manual_seed(3)
+        origins = torch.rand(4, 3, 2, generator=g) * 3 - 1.5
+        angles = torch.rand(4, 3, 5, generator=g) * 2 * math.pi - math.pi
+        corner = torch.rand(4, 3, 6, 2, generator=g) * 3 - 1.5
+        rects = torch.cat((corner, corner + 0.1 + torch.rand(4, 3, 6, 2, generator=g)), -1)
+        discs = torch.rand(4, 3, 2, 2, generator=g) * 3 - 1.5
+        radius = torch.tensor([0.1, 0.3])
+        bounds = (-2.0, -1.7, 2.2, 1.9)
+        got = cast_rays(
+            origins,
+            angles,
+            max_range=3.0,
+            rectangles=rects,
+            discs=discs,
+            radius=radius,
+            bounds=bounds,
+        )
+        for i, j in itertools.product(range(4), range(3)):
+            alone = cast_rays(
+                origins[i, j],
+                angles[i, j],
+                max_range=3.0,
+                rectangles=rects[i, j],
+                discs=discs[i, j],
+                radius=radius,
+                bounds=bounds,
+            )
+            assert torch.equal(got[i, j], alone)
+        assert bool((got < 3.0).any()) and bool((got > 0).any())  # they meet things, not all
 
     def test_batched_shapes(self):
         lay = warehouse()

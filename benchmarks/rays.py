@@ -1,0 +1,176 @@
+"""The range sensor of warehouse worlds: ``cast_rays`` beside its pairwise form of before.
+
+In a warehouse world (``env=warehouse_N``) most of a step is the range sensor:
+16 rays per AGV against its 6 near shelves (the slab test), its 4 nearest AGVs
+(discs) and the floor's edges. ``agv_torchrl.envs.layout.cast_rays`` computes x
+and y apart with each ray along the last dimension; ``pairwise_cast_rays``
+below is the code it replaced (2026-12-23), which kept the ``(x, y)`` pair as
+the last dimension of every intermediate and reduced over it. Both do the same
+arithmetic on the same numbers, so they read the same distances (checked
+here, and in ``tests/test_benchmark_scripts.py``; a zero reading may differ in
+its sign).
+
+For each ``--agents`` count N: the rays of one step of ``env=warehouse_N``
+(``--worlds`` worlds, the inputs ``AGVEnv`` passes after a reset and a random
+step), both functions in turns in one process, best of ``--rounds`` rounds of
+``--per-round`` calls; then the whole ``AGVEnv._step`` of that world with each
+function. Prints a markdown table.
+
+    python benchmarks/rays.py                            # 1024 worlds, 8 and 16 AGVs
+    python benchmarks/rays.py --agents 8 16 32 64 --worlds 256
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import time
+from collections.abc import Callable
+
+import torch
+
+import agv_torchrl.envs.floor as floor_module
+from agv_torchrl.envs.layout import cast_rays
+
+
+def pairwise_cast_rays(
+    origins: torch.Tensor,
+    angles: torch.Tensor,
+    *,
+    max_range: float,
+    rectangles: torch.Tensor | None = None,
+    discs: torch.Tensor | None = None,
+    radius: float | torch.Tensor = 0.0,
+    bounds: tuple[float, float, float, float] | None = None,
+) -> torch.Tensor:
+    """``cast_rays`` as it was before: the ``(x, y)`` pair last in every intermediate."""
+    direction = torch.stack((angles.cos(), angles.sin()), -1)  # [..., K, 2]
+    o = origins.unsqueeze(-2)  # [..., 1, 2]
+    reading = torch.full(angles.shape, float(max_range), device=angles.device)
+    tiny = torch.where(direction >= 0, 1e-12, -1e-12)
+    safe = torch.where(direction.abs() < 1e-12, tiny, direction)
+    if rectangles is not None and rectangles.shape[-2]:
+        boxes = rectangles if rectangles.ndim == 2 else rectangles.unsqueeze(-3)  # [..., 1, R, 4]
+        low = (boxes[..., :2] - o.unsqueeze(-2)) / safe.unsqueeze(-2)  # [..., K, R, 2]
+        high = (boxes[..., 2:] - o.unsqueeze(-2)) / safe.unsqueeze(-2)
+        t_in = torch.minimum(low, high).amax(-1)
+        t_out = torch.maximum(low, high).amin(-1)
+        hit = t_out >= t_in.clamp_min(0.0)
+        t = torch.where(hit, t_in.clamp_min(0.0), math.inf)
+        reading = torch.minimum(reading, t.amin(-1))
+    if discs is not None and discs.shape[-2]:
+        rel = o.unsqueeze(-2) - discs.unsqueeze(-3)  # [..., 1, M, 2]
+        b = (direction.unsqueeze(-2) * rel).sum(-1)  # [..., K, M]
+        r = torch.as_tensor(radius, dtype=rel.dtype, device=rel.device)
+        if r.ndim:
+            r = r.unsqueeze(-2)
+        c = (rel * rel).sum(-1) - r * r
+        disc = b * b - c
+        t = -b - disc.clamp_min(0.0).sqrt()
+        hit = (disc >= 0) & ((c <= 0) | (t >= 0))
+        t = torch.where(c <= 0, 0.0, t)
+        reading = torch.minimum(reading, torch.where(hit, t, math.inf).amin(-1))
+    if bounds is not None:
+        lo = torch.tensor(bounds[:2], dtype=o.dtype, device=o.device)
+        hi = torch.tensor(bounds[2:], dtype=o.dtype, device=o.device)
+        exit_t = torch.maximum((lo - o) / safe, (hi - o) / safe).amin(-1)
+        reading = torch.minimum(reading, exit_t.clamp_min(0.0))
+    return reading
+
+
+def warehouse_env(n_agents: int, worlds: int):
+    """AGVEnv of ``+experiment=warehouse env=warehouse_{n_agents}``, reset, and a random action."""
+    from agv_torchrl.config import compose_config
+    from agv_torchrl.training.builders import make_env
+
+    cfg = compose_config(["+experiment=warehouse", f"env=warehouse_{n_agents}"])
+    env = make_env(cfg, num_envs=worlds, seed=0)
+    td = env.rand_action(env.reset())
+    env._step(td)
+    return env, td
+
+
+def ray_inputs(env) -> tuple[tuple[torch.Tensor, torch.Tensor], dict]:
+    """The arguments of the ``cast_rays`` call of ``env``'s next step."""
+    seen = []
+
+    def spy(origins, angles, **kwargs):
+        seen.append(((origins, angles), kwargs))
+        return cast_rays(origins, angles, **kwargs)
+
+    floor_module.cast_rays = spy
+    try:
+        env._step(env.rand_action(env.reset()))
+    finally:
+        floor_module.cast_rays = cast_rays
+    return seen[0]
+
+
+def check_same_readings(args: tuple, kwargs: dict) -> None:
+    """Both forms read the same distances (a zero's sign aside: ``-0.0 == 0.0``)."""
+    got, want = cast_rays(*args, **kwargs), pairwise_cast_rays(*args, **kwargs)
+    if not torch.equal(got, want):
+        worst = (got - want).abs().max()
+        raise AssertionError(f"cast_rays and pairwise_cast_rays differ by up to {worst}")
+
+
+def _best(run: Callable[[], object], rounds: int, per_round: int) -> list[float]:
+    times = []
+    for _ in range(rounds):
+        run()  # warm
+        start = time.perf_counter()
+        for _ in range(per_round):
+            run()
+        times.append((time.perf_counter() - start) / per_round)
+    return times
+
+
+def measure(n_agents: int, worlds: int, rounds: int, per_round: int) -> dict[str, float]:
+    """Milliseconds per call: the rays alone and the whole step, with each form, in turns."""
+    env, td = warehouse_env(n_agents, worlds)
+    args, kwargs = ray_inputs(env)
+    check_same_readings(args, kwargs)
+    forms = {"cast_rays": cast_rays, "pairwise": pairwise_cast_rays}
+    best = {f"{what} {name}": math.inf for what in ("rays", "step") for name in forms}
+    for _ in range(rounds):
+        for name, form in forms.items():
+            ray_time = _best(lambda form=form: form(*args, **kwargs), 1, per_round)
+            floor_module.cast_rays = form
+            try:
+                step_time = _best(lambda: env._step(td), 1, per_round)
+            finally:
+                floor_module.cast_rays = cast_rays
+            best[f"rays {name}"] = min(best[f"rays {name}"], 1e3 * ray_time[0])
+            best[f"step {name}"] = min(best[f"step {name}"], 1e3 * step_time[0])
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--agents", type=int, nargs="+", default=[8, 16])
+    parser.add_argument("--worlds", type=int, default=1024)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--per-round", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(
+        f"{platform.machine()}, {torch.get_num_threads()} torch thread(s), torch "
+        f"{torch.__version__}, {time.strftime('%Y-%m-%d')}; {args.worlds} worlds, best of "
+        f"{args.rounds} rounds of {args.per_round} calls, ms per call\n"
+    )
+    print("| AGVs | rays, pairwise | rays, cast_rays | ratio | step, pairwise | step | ratio |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for n in args.agents:
+        t = measure(n, args.worlds, args.rounds, args.per_round)
+        rays_new, rays_old = t["rays cast_rays"], t["rays pairwise"]
+        step_new, step_old = t["step cast_rays"], t["step pairwise"]
+        print(
+            f"| {n} | {rays_old:.2f} | {rays_new:.2f} | {rays_new / rays_old:.2f}x "
+            f"| {step_old:.2f} | {step_new:.2f} | {step_new / step_old:.2f}x |"
+        )
+
+
+if __name__ == "__main__":
+    main()
