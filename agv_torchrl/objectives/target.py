@@ -16,9 +16,10 @@ class ForeachSoftUpdate(SoftUpdate):
     the updater is initialised, and lerps them all in one call: the same
     operation on the same numbers (``target + (1 - eps) (source - target)``),
     so the targets come out bit for bit as ``SoftUpdate``'s (tested), in about
-    0.02 ms. The pairing holds because the loss's parameters are
-    updated in place (by the optimisers, and by ``load_state_dict``), which is
-    what the optimisers already rely on.
+    0.03 ms. The pairing holds because the loss's parameter tensors stay the
+    same objects (the optimisers update them in place, ``load_state_dict``
+    copies into them, ``.to()`` swaps their data), which is what the
+    optimisers already rely on.
 
     Examples:
         >>> from agv_torchrl.config import Config
@@ -47,5 +48,5 @@ class ForeachSoftUpdate(SoftUpdate):
         targets, sources = self.pairs
         if any(target.requires_grad for target in targets):
             raise RuntimeError("the target parameter is part of a graph.")
-        with torch.no_grad():
-            torch._foreach_lerp_(targets, sources, 1 - self.eps)
+        # through .data, as SoftUpdate: no version bump that a graph holding a target would see
+        torch._foreach_lerp_([t.data for t in targets], [s.data for s in sources], 1 - self.eps)

@@ -62,6 +62,17 @@ def test_foreach_soft_update_follows_eps_and_loaded_weights(loss):
     assert all(torch.equal(t, s) for t, s in zip(_targets(loss), sources, strict=True))
 
 
+def test_foreach_soft_update_follows_a_loss_moved_to_another_dtype(loss):
+    updater = ForeachSoftUpdate(loss, tau=0.5)
+    loss.to(torch.float64)
+    _move_sources(loss, 0)
+    before = _targets(loss)
+    updater.step()
+    after = _targets(loss)
+    assert all(t.dtype == torch.float64 for t in after)
+    assert not any(torch.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
 def test_foreach_soft_update_refuses_a_target_in_a_graph(loss):
     updater = ForeachSoftUpdate(loss, tau=0.01)
     updater.pairs[0][0].requires_grad_(True)
