@@ -1,4 +1,4 @@
-"""The range sensor of warehouse worlds: ``cast_rays`` beside its pairwise form of before.
+"""The geometry of warehouse worlds: the range sensor and the shelf distances, beside their pairwise forms.
 
 In a warehouse world (``env=warehouse_N``) most of a step is the range sensor:
 16 rays per AGV against its 6 near shelves (the slab test), its 4 nearest AGVs
@@ -10,11 +10,20 @@ arithmetic on the same numbers, so they read the same distances (checked
 here, and in ``tests/test_benchmark_scripts.py``; a zero reading may differ in
 its sign).
 
-For each ``--agents`` count N: the rays of one step of ``env=warehouse_N``
-(``--worlds`` worlds, the inputs ``AGVEnv`` passes after a reset and a random
-step), both functions in turns in one process, best of ``--rounds`` rounds of
-``--per-round`` calls; then the whole ``AGVEnv._step`` of that world with each
-function. Prints a markdown table.
+``Floor.static_gap`` (the distance from points to the nearest shelf or wall:
+the clearance reading's 60 arc points per AGV, the collision test, the
+planner's and the shield's next poses, the route's line of sight) likewise
+keeps x and y apart until the norm and gathers its rows with ``index_select``;
+``pairwise_static_gap`` below is the code it replaced (the same day): the same
+bits.
+
+For each ``--agents`` count N: the rays of one step of ``+experiment=warehouse
+env=warehouse_N`` (``--worlds`` worlds, the inputs ``AGVEnv`` passes after a
+reset and a random step) and its largest ``static_gap`` call (the clearance
+reading's arc points), each function and its pairwise form in turns in one
+process, best of ``--rounds`` rounds of ``--per-round`` calls; then the whole
+``AGVEnv._step`` of that world with both new functions and with both old
+ones. Prints a markdown table.
 
     python benchmarks/rays.py                            # 1024 worlds, 8 and 16 AGVs
     python benchmarks/rays.py --agents 8 16 32 64 --worlds 256
@@ -31,7 +40,8 @@ from collections.abc import Callable
 import torch
 
 import agv_torchrl.envs.floor as floor_module
-from agv_torchrl.envs.layout import cast_rays
+from agv_torchrl.envs.floor import Floor
+from agv_torchrl.envs.layout import cast_rays, rect_gap
 
 
 def pairwise_cast_rays(
@@ -79,6 +89,12 @@ def pairwise_cast_rays(
     return reading
 
 
+def pairwise_static_gap(floor: Floor, points: torch.Tensor) -> torch.Tensor:
+    """``Floor.static_gap`` as it was before: ``rect_gap`` on ``(x, y)`` pairs of the near rows."""
+    near = floor._near_rectangles[floor._cell_index(points)]  # [..., width, 4]
+    return torch.minimum(rect_gap(points, near).amin(-1), floor.wall_gap(points))
+
+
 def warehouse_env(n_agents: int, worlds: int):
     """AGVEnv of ``+experiment=warehouse env=warehouse_{n_agents}``, reset, and a random action."""
     from agv_torchrl.config import compose_config
@@ -93,18 +109,32 @@ def warehouse_env(n_agents: int, worlds: int):
 
 def ray_inputs(env) -> tuple[tuple[torch.Tensor, torch.Tensor], dict]:
     """The arguments of the ``cast_rays`` call of ``env``'s next step."""
-    seen = []
+    return _step_inputs(env)[0]
 
-    def spy(origins, angles, **kwargs):
-        seen.append(((origins, angles), kwargs))
+
+def gap_points(env) -> torch.Tensor:
+    """The points of the largest ``Floor.static_gap`` call of ``env``'s next step."""
+    return _step_inputs(env)[1]
+
+
+def _step_inputs(env) -> tuple[tuple[tuple, dict], torch.Tensor]:
+    rays, gaps = [], []
+
+    def spy_rays(origins, angles, **kwargs):
+        rays.append(((origins, angles), kwargs))
         return cast_rays(origins, angles, **kwargs)
 
-    floor_module.cast_rays = spy
+    def spy_gap(points):
+        gaps.append(points)
+        return Floor.static_gap(env.floor, points)
+
+    floor_module.cast_rays, env.floor.static_gap = spy_rays, spy_gap
     try:
         env._step(env.rand_action(env.reset()))
     finally:
         floor_module.cast_rays = cast_rays
-    return seen[0]
+        del env.floor.static_gap
+    return rays[0], max(gaps, key=lambda p: p.numel())
 
 
 def check_same_readings(args: tuple, kwargs: dict) -> None:
@@ -113,6 +143,14 @@ def check_same_readings(args: tuple, kwargs: dict) -> None:
     if not torch.equal(got, want):
         worst = (got - want).abs().max()
         raise AssertionError(f"cast_rays and pairwise_cast_rays differ by up to {worst}")
+
+
+def check_same_gaps(floor: Floor, points: torch.Tensor) -> None:
+    """Both forms give the same bits."""
+    got, want = floor.static_gap(points), pairwise_static_gap(floor, points)
+    if not torch.equal(got.view(torch.int32), want.view(torch.int32)):
+        worst = (got - want).abs().max()
+        raise AssertionError(f"static_gap and pairwise_static_gap differ by up to {worst}")
 
 
 def _best(run: Callable[[], object], rounds: int, per_round: int) -> list[float]:
@@ -127,22 +165,31 @@ def _best(run: Callable[[], object], rounds: int, per_round: int) -> list[float]
 
 
 def measure(n_agents: int, worlds: int, rounds: int, per_round: int) -> dict[str, float]:
-    """Milliseconds per call: the rays alone and the whole step, with each form, in turns."""
+    """Milliseconds per call: rays, shelf gaps and the whole step, new and pairwise, in turns."""
     env, td = warehouse_env(n_agents, worlds)
     args, kwargs = ray_inputs(env)
+    points = gap_points(env)
     check_same_readings(args, kwargs)
-    forms = {"cast_rays": cast_rays, "pairwise": pairwise_cast_rays}
-    best = {f"{what} {name}": math.inf for what in ("rays", "step") for name in forms}
+    check_same_gaps(env.floor, points)
+    forms = {
+        "new": (cast_rays, lambda p: Floor.static_gap(env.floor, p)),
+        "pairwise": (pairwise_cast_rays, lambda p: pairwise_static_gap(env.floor, p)),
+    }
+    best = {f"{what} {name}": math.inf for what in ("rays", "gap", "step") for name in forms}
     for _ in range(rounds):
-        for name, form in forms.items():
-            ray_time = _best(lambda form=form: form(*args, **kwargs), 1, per_round)
-            floor_module.cast_rays = form
+        for name, (rays_form, gap_form) in forms.items():
+            times = {
+                "rays": _best(lambda f=rays_form: f(*args, **kwargs), 1, per_round),
+                "gap": _best(lambda f=gap_form: f(points), 1, per_round),
+            }
+            floor_module.cast_rays, env.floor.static_gap = rays_form, gap_form
             try:
-                step_time = _best(lambda: env._step(td), 1, per_round)
+                times["step"] = _best(lambda: env._step(td), 1, per_round)
             finally:
                 floor_module.cast_rays = cast_rays
-            best[f"rays {name}"] = min(best[f"rays {name}"], 1e3 * ray_time[0])
-            best[f"step {name}"] = min(best[f"step {name}"], 1e3 * step_time[0])
+                del env.floor.static_gap
+            for what, time_ in times.items():
+                best[f"{what} {name}"] = min(best[f"{what} {name}"], 1e3 * time_[0])
     return best
 
 
@@ -160,16 +207,18 @@ def main() -> None:
         f"{torch.__version__}, {time.strftime('%Y-%m-%d')}; {args.worlds} worlds, best of "
         f"{args.rounds} rounds of {args.per_round} calls, ms per call\n"
     )
-    print("| AGVs | rays, pairwise | rays, cast_rays | ratio | step, pairwise | step | ratio |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| AGVs | rays, pairwise | rays | ratio | shelf gaps, pairwise | shelf gaps | ratio "
+        "| step, pairwise | step | ratio |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.agents:
         t = measure(n, args.worlds, args.rounds, args.per_round)
-        rays_new, rays_old = t["rays cast_rays"], t["rays pairwise"]
-        step_new, step_old = t["step cast_rays"], t["step pairwise"]
-        print(
-            f"| {n} | {rays_old:.2f} | {rays_new:.2f} | {rays_new / rays_old:.2f}x "
-            f"| {step_old:.2f} | {step_new:.2f} | {step_new / step_old:.2f}x |"
-        )
+        cells = []
+        for what in ("rays", "gap", "step"):
+            old, new = t[f"{what} pairwise"], t[f"{what} new"]
+            cells += [f"{old:.2f}", f"{new:.2f}", f"{new / old:.2f}x"]
+        print(f"| {n} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

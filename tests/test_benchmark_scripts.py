@@ -89,20 +89,27 @@ def test_buffer_reads_compares_storages_that_hold_the_same_rows():
         reads.check_same_reads(storages, index)
 
 
-def test_rays_compares_cast_rays_with_its_pairwise_form_on_a_warehouse_step():
+def test_rays_compares_the_warehouse_geometry_with_its_pairwise_forms_on_a_step():
     rays = _script("rays")
     env, _ = rays.warehouse_env(8, worlds=4)
     args, kwargs = rays.ray_inputs(env)
     assert args[1].shape == (4, 8, env.n_rays) and kwargs["rectangles"].shape[:2] == (4, 8)
+    points = rays.gap_points(env)
+    assert points.shape[:2] == (4, 8) and points.shape[-1] == 2 and points.dim() > 3  # the arcs
     rays.check_same_readings(args, kwargs)  # the same distances as the code before
+    rays.check_same_gaps(env.floor, points)  # the same bits
     times = rays.measure(8, worlds=4, rounds=1, per_round=1)
-    assert set(times) == {"rays cast_rays", "rays pairwise", "step cast_rays", "step pairwise"}
-    # a form that reads other distances is caught
+    assert set(times) == {f"{w} {f}" for w in ("rays", "gap", "step") for f in ("new", "pairwise")}
+    assert "static_gap" not in vars(env.floor)  # the patches are undone
+    # forms that compute other values are caught
     shifted = dict(kwargs, max_range=kwargs["max_range"] + 1.0)
-    original = rays.pairwise_cast_rays
+    original_rays, original_gap = rays.pairwise_cast_rays, rays.pairwise_static_gap
     try:
-        rays.pairwise_cast_rays = lambda *a, **k: original(*a, **shifted)
+        rays.pairwise_cast_rays = lambda *a, **k: original_rays(*a, **shifted)
         with pytest.raises(AssertionError, match="differ"):
             rays.check_same_readings(args, kwargs)
+        rays.pairwise_static_gap = lambda floor, p: original_gap(floor, p) * (1 + 1e-6)
+        with pytest.raises(AssertionError, match="differ"):
+            rays.check_same_gaps(env.floor, points)
     finally:
-        rays.pairwise_cast_rays = original
+        rays.pairwise_cast_rays, rays.pairwise_static_gap = original_rays, original_gap

@@ -111,8 +111,10 @@ class Floor:
             index = torch.zeros(len(centres), 1, dtype=torch.int64, device=host)
         self.rectangles = padded.to(device)  # [R + 1, 4], the dummy last
         self.near = index.to(device)  # [cells, width]
-        # the near rectangles of each cell themselves: one lookup per query
+        # the near rectangles of each cell themselves: one lookup per query; and the same
+        # as [cells, 4, width] (x_min, y_min, x_max, y_max rows) for static_gap
         self._near_rectangles = self.rectangles[self.near]  # [cells, width, 4]
+        self._near_edges = self._near_rectangles.transpose(1, 2).contiguous()
 
         # spawn slots and station slots
         if not (x1 - x0 > 2 * clearance and y1 - y0 > 2 * clearance):
@@ -210,19 +212,38 @@ class Floor:
     # ------------------------------------------------------------- queries
     def near_rectangles(self, points: torch.Tensor) -> torch.Tensor:
         """The rectangles near each point ``[..., 2]``: ``[..., width, 4]`` (padding far away)."""
+        return self._lookup(self._near_rectangles, points)
+
+    def _cell_index(self, points: torch.Tensor) -> torch.Tensor:
+        """``[...]`` the lookup cell of each point ``[..., 2]``."""
         cell = ((points - self.lo) / self.cell).floor().long()
         # a point off the floor (an AGV that drove through a wall) looks up the nearest cell
         col = cell[..., 0].clamp(0, self.cols - 1)
         row = cell[..., 1].clamp(0, self.rows - 1)
-        return self._near_rectangles[row * self.cols + col]
+        return row * self.cols + col
+
+    def _lookup(self, table: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """``table``'s row ``[cells, ...]`` of the lookup cell of each point ``[..., 2]``."""
+        # index_select of whole rows: the same copy as table[index], a fraction of its cost
+        index = self._cell_index(points).reshape(-1)
+        return table.index_select(0, index).view(*points.shape[:-1], *table.shape[1:])
 
     def wall_gap(self, points: torch.Tensor) -> torch.Tensor:
         """Distance ``[...]`` from each point to the nearest floor edge (negative outside)."""
         return torch.minimum(points - self.lo, self.hi - points).amin(-1)
 
     def static_gap(self, points: torch.Tensor) -> torch.Tensor:
-        """Distance ``[...]`` from each point to the nearest shelf or wall (0 inside a shelf)."""
-        gap = rect_gap(points, self.near_rectangles(points)).amin(-1)
+        """Distance ``[...]`` from each point to the nearest shelf or wall (0 inside a shelf).
+
+        ``rect_gap`` to the near rectangles, with x and y apart until the norm:
+        the same operations on the same numbers (the same bits, tested), in
+        wider kernels than on ``(x, y)`` pairs.
+        """
+        edges = self._lookup(self._near_edges, points)  # [..., 4, width]
+        x, y = points[..., 0:1], points[..., 1:2]
+        out_x = torch.maximum(edges[..., 0, :] - x, x - edges[..., 2, :]).clamp_min(0.0)
+        out_y = torch.maximum(edges[..., 1, :] - y, y - edges[..., 3, :]).clamp_min(0.0)
+        gap = torch.linalg.vector_norm(torch.stack((out_x, out_y), -1), dim=-1).amin(-1)
         return torch.minimum(gap, self.wall_gap(points))
 
     def rays(

@@ -329,3 +329,29 @@ class TestBadInput:
         bare = Layout(2.0, 2.0)
         with pytest.raises(ValueError, match="0 pick and 0 drop stations"):
             AGVEnv(layout=bare, n_obstacles=0, n_moving_obstacles=0)
+
+
+class TestFloorGeometry:
+    @pytest.mark.parametrize("name", ["warehouse_small", "warehouse_xl"])
+    def test_static_gap_is_rect_gap_to_the_near_rectangles_bit_for_bit(self, name):
+        """x and y apart until the norm: the same bits as rect_gap on (x, y) pairs."""
+        from agv_torchrl.envs.layout import rect_gap
+
+        floor = AGVEnv(layout=name, n_moving_obstacles=0, num_envs=1, seed=0).floor
+        g = torch.Generator().manual_seed(0)
+        span = floor.hi - floor.lo
+        # the floor and beyond its edges, and points on cell and shelf edges
+        points = floor.lo + (torch.rand(4000, 2, generator=g) * 1.2 - 0.1) * span
+        points = torch.cat((points, floor.layout.rectangles[:, :2], floor.layout.rectangles[:, 2:]))
+        points = points.view(-1, 2, 2)  # any batch shape
+        want = torch.minimum(
+            rect_gap(points, floor._near_rectangles[floor._cell_index(points)]).amin(-1),
+            floor.wall_gap(points),
+        )
+        got = floor.static_gap(points)
+        assert torch.equal(got.view(torch.int32), want.view(torch.int32))
+        assert bool((got == 0).any()) and bool((got > 0).any())
+        # near_rectangles: each point's cell's rows, whatever the batch shape
+        near = floor.near_rectangles(points)
+        assert torch.equal(near, floor._near_rectangles[floor._cell_index(points)])
+        assert torch.equal(floor.static_gap(points[0, 0]), got[0, 0])  # a single point
