@@ -50,7 +50,7 @@ from tensordict.utils import NestedKey
 from agv_torchrl.envs.agv_env import AGVEnv
 from agv_torchrl.envs.dynamics import unicycle_step
 from agv_torchrl.envs.routes import Routes
-from agv_torchrl.envs.shield import safe_action_mask
+from agv_torchrl.envs.shield import safe_action_masks
 
 __all__ = ["PlannerPolicy"]
 
@@ -213,8 +213,9 @@ class PlannerPolicy(TensorDictModuleBase):
         )
         # the shield predicts the other AGVs at their current speed; one that starts moving
         # towards this one closes a step more: keep that step of margin where possible
-        mask = safe_action_mask(**shield, agent_collision_distance=self.agent_collision_distance)
-        wide = safe_action_mask(**shield, agent_collision_distance=self.agent_margin)
+        mask, wide = safe_action_masks(
+            **shield, agent_collision_distances=(self.agent_collision_distance, self.agent_margin)
+        )
         mask = torch.where((wide & mask).any(-1, keepdim=True), wide & mask, mask)
         if n > 1:
             # priority: an AGV yields (turns on the spot) where its move would end near a

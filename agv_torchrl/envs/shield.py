@@ -28,6 +28,7 @@ action collides.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import torch
@@ -125,6 +126,55 @@ def safe_action_mask(
         >>> mask.tolist()  # driving ahead ends 0.05 m from the obstacle
         [[[False, True]]]
     """
+    return safe_action_masks(
+        position=position,
+        heading=heading,
+        speed=speed,
+        parked=parked,
+        obstacles=obstacles,
+        obstacle_velocity=obstacle_velocity,
+        n_static=n_static,
+        action_table=action_table,
+        dt=dt,
+        collision_distance=collision_distance,
+        agent_collision_distances=(agent_collision_distance,),
+        kinematics=kinematics,
+        steering=steering,
+        wheelbase=wheelbase,
+        max_steering=max_steering,
+        floor=floor,
+    )[0]
+
+
+def safe_action_masks(
+    *,
+    position: torch.Tensor,
+    heading: torch.Tensor,
+    speed: torch.Tensor,
+    parked: torch.Tensor,
+    obstacles: torch.Tensor,
+    obstacle_velocity: torch.Tensor,
+    n_static: int,
+    action_table: torch.Tensor,
+    dt: float,
+    collision_distance: float,
+    agent_collision_distances: Sequence[float],
+    kinematics: str = "unicycle",
+    steering: torch.Tensor | None = None,
+    wheelbase: float = 0.25,
+    max_steering: float = 0.785,
+    floor: Floor | None = None,
+) -> list[torch.Tensor]:
+    """:func:`safe_action_mask` for each of several AGV-AGV collision distances, at once.
+
+    The next poses, the distances to the static and moving obstacles, the
+    shelves and walls and the other AGVs are worked out once; each mask is
+    bit for bit the one ``safe_action_mask`` gives for its distance (tested).
+    (:class:`~agv_torchrl.baselines.planner.PlannerPolicy` asks for two: the
+    collision distance, and with a step of margin.) The arguments are
+    :func:`safe_action_mask`'s, with ``agent_collision_distances`` in place of
+    its one ``agent_collision_distance``; one mask per distance, in order.
+    """
     B, n = heading.shape
     table = action_table.to(position.dtype)
     v, w = table[:, 0], table[:, 1]  # [A]
@@ -143,14 +193,24 @@ def safe_action_mask(
     moving = obstacles[:, n_static:] + obstacle_velocity[:, n_static:] * dt
     clear_moving = (_gaps(nxt, moving) > collision_distance).all(-1)
     safe = clear_static & clear_moving
+    gap = None
     if n > 1:
         others, _ = unicycle_step(position, heading, speed.masked_fill(parked, 0.0), 0 * speed, dt)
         gap = _gaps(nxt, others)  # [B, n, A, n]
         gap = gap.masked_fill(torch.eye(n, dtype=torch.bool, device=gap.device)[:, None], torch.inf)
-        safe = safe & (gap > agent_collision_distance).all(-1)
+    masks = []
+    for distance in agent_collision_distances:
+        mask = safe if gap is None else safe & (gap > distance).all(-1)
+        masks.append(_with_fallback(mask, static_gap, clear_static) | parked.unsqueeze(-1))
+    return masks
 
-    # fall-backs, so that at least one action stays allowed; on the CPU only
-    # when needed, on a GPU always (the same result, without a host round trip)
+
+def _with_fallback(
+    safe: torch.Tensor, static_gap: torch.Tensor, clear_static: torch.Tensor
+) -> torch.Tensor:
+    """``safe``, with at least one action allowed per AGV (see the module)."""
+    # on the CPU only when needed, on a GPU always (the same result, without a host
+    # round trip)
     none = ~safe.any(-1, keepdim=True)
     if safe.device.type not in HOST_BRANCHES or bool(none.any()):
         room = (
@@ -161,7 +221,7 @@ def safe_action_mask(
         best = room >= room.amax(-1, keepdim=True)
         fallback = torch.where(clear_static.any(-1, keepdim=True), clear_static, best)
         safe = torch.where(none, fallback, safe)
-    return safe | parked.unsqueeze(-1)
+    return safe
 
 
 def _gaps(points: torch.Tensor, bodies: torch.Tensor) -> torch.Tensor:

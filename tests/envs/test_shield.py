@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.dynamics import unicycle_step
-from agv_torchrl.envs.shield import safe_action_mask, safe_action_mask_of
+from agv_torchrl.envs.shield import safe_action_mask, safe_action_mask_of, safe_action_masks
 
 
 class TestSafeActionMask:
@@ -121,3 +121,39 @@ class TestPublishedMask:
 
         with pytest.raises(ValueError, match="action_mask=True"):
             AGVEnv(num_envs=1, continuous_actions=True, action_mask=True)
+
+    @settings(max_examples=15, deadline=None)
+    @given(seed=st.integers(0, 2**31 - 1), steps=st.integers(0, 6))
+    def test_several_distances_at_once_are_the_single_masks(self, seed, steps):
+        """One mask per distance, each what safe_action_mask gives for it; on a floor too."""
+        env = AGVEnv(
+            num_envs=16, n_agents=8, layout="warehouse_small", n_moving_obstacles=0, seed=seed
+        )
+        env.reset()
+        for _ in range(steps):
+            env.step(env.rand_action())
+        w = env._world
+        # crowded: every AGV pushed next to its neighbour, so that the masks differ
+        # and some AGV needs the fallback
+        position = w.pos.clone()
+        position[:, 1::2] = position[:, ::2] + 0.1
+        kwargs = dict(
+            position=position,
+            heading=w.heading,
+            speed=torch.full_like(w.speed, 0.5),
+            parked=w.reached,
+            obstacles=w.obstacles,
+            obstacle_velocity=w.obstacle_vel,
+            n_static=env.n_obstacles,
+            action_table=env.action_table,
+            dt=env.dt,
+            collision_distance=env.collision_distance,
+            floor=env.floor,
+        )
+        distances = (0.07, 0.12, 0.3)
+        masks = safe_action_masks(**kwargs, agent_collision_distances=distances)
+        assert len(masks) == len(distances)
+        for distance, mask in zip(distances, masks, strict=True):
+            alone = safe_action_mask(**kwargs, agent_collision_distance=distance)
+            assert torch.equal(mask, alone)
+        assert not torch.equal(masks[0], masks[2])
