@@ -1,4 +1,4 @@
-"""The soft target update as one fused kernel call over every parameter."""
+"""The soft target update as one multi-tensor call over every parameter."""
 
 from __future__ import annotations
 

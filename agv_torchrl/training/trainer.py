@@ -243,7 +243,7 @@ class Trainer:
             learner.loss,
             learner.teacher,
         )
-        # SoftUpdate's lerps in one call (the same numbers, a fifteenth of the time)
+        # SoftUpdate's lerps in one call (the same numbers, a twelfth of the time)
         self.target_updater = ForeachSoftUpdate(self.loss, tau=self.cfg.algo.tau)
         self.optim_actor, self.optim_critic = make_optimizers(self.cfg, self.loss)
         # what the update calls: the loss itself, or with train.compile the same
