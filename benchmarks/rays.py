@@ -15,7 +15,9 @@ the clearance reading's 60 arc points per AGV, the collision test, the
 planner's and the shield's next poses, the route's line of sight) likewise
 keeps x and y apart until the norm and gathers its rows with ``index_select``;
 ``pairwise_static_gap`` below is the code it replaced (the same day): the same
-bits.
+bits. ``PlannerPolicy`` (the preset's teacher) asks the shield for two AGV-AGV
+distances with ``safe_action_masks`` in one pass; ``shield_per_distance``
+below is its two ``safe_action_mask`` calls of before (the same actions).
 
 For each ``--agents`` count N: the rays of one step of ``+experiment=warehouse
 env=warehouse_N`` (``--worlds`` worlds, the inputs ``AGVEnv`` passes after a
@@ -23,7 +25,7 @@ reset and a random step) and its largest ``static_gap`` call (the clearance
 reading's arc points), each function and its pairwise form in turns in one
 process, best of ``--rounds`` rounds of ``--per-round`` calls; then the whole
 ``AGVEnv._step`` of that world with both new functions and with both old
-ones. Prints a markdown table.
+ones, and the planner's forward with each shield. Prints a markdown table.
 
     python benchmarks/rays.py                            # 1024 worlds, 8 and 16 AGVs
     python benchmarks/rays.py --agents 8 16 32 64 --worlds 256
@@ -39,9 +41,12 @@ from collections.abc import Callable
 
 import torch
 
+import agv_torchrl.baselines.planner as planner_module
 import agv_torchrl.envs.floor as floor_module
+from agv_torchrl.baselines.planner import PlannerPolicy
 from agv_torchrl.envs.floor import Floor
 from agv_torchrl.envs.layout import cast_rays, rect_gap
+from agv_torchrl.envs.shield import safe_action_mask, safe_action_masks
 
 
 def pairwise_cast_rays(
@@ -93,6 +98,28 @@ def pairwise_static_gap(floor: Floor, points: torch.Tensor) -> torch.Tensor:
     """``Floor.static_gap`` as it was before: ``rect_gap`` on ``(x, y)`` pairs of the near rows."""
     near = floor._near_rectangles[floor._cell_index(points)]  # [..., width, 4]
     return torch.minimum(rect_gap(points, near).amin(-1), floor.wall_gap(points))
+
+
+def shield_per_distance(
+    *, agent_collision_distances: tuple[float, ...], **kwargs
+) -> list[torch.Tensor]:
+    """The planner's shield as it was before: one ``safe_action_mask`` call per distance."""
+    return [
+        safe_action_mask(**kwargs, agent_collision_distance=distance)
+        for distance in agent_collision_distances
+    ]
+
+
+def check_same_plans(planner: PlannerPolicy, td) -> None:
+    """The planner picks the same actions with the shield in one pass and per distance."""
+    got = planner(td.clone()).get(planner.out_keys[0])
+    planner_module.safe_action_masks = shield_per_distance
+    try:
+        want = planner(td.clone()).get(planner.out_keys[0])
+    finally:
+        planner_module.safe_action_masks = safe_action_masks
+    if not torch.equal(got, want):
+        raise AssertionError("the planner's actions differ between the two shields")
 
 
 def warehouse_env(n_agents: int, worlds: int):
@@ -175,7 +202,11 @@ def measure(n_agents: int, worlds: int, rounds: int, per_round: int) -> dict[str
         "new": (cast_rays, lambda p: Floor.static_gap(env.floor, p)),
         "pairwise": (pairwise_cast_rays, lambda p: pairwise_static_gap(env.floor, p)),
     }
-    best = {f"{what} {name}": math.inf for what in ("rays", "gap", "step") for name in forms}
+    planner, state = PlannerPolicy(env), env.reset()
+    check_same_plans(planner, state)
+    shields = {"new": safe_action_masks, "pairwise": shield_per_distance}
+    kinds = ("rays", "gap", "step", "planner")
+    best = {f"{what} {name}": math.inf for what in kinds for name in forms}
     for _ in range(rounds):
         for name, (rays_form, gap_form) in forms.items():
             times = {
@@ -188,6 +219,11 @@ def measure(n_agents: int, worlds: int, rounds: int, per_round: int) -> dict[str
             finally:
                 floor_module.cast_rays = cast_rays
                 del env.floor.static_gap
+            planner_module.safe_action_masks = shields[name]
+            try:
+                times["planner"] = _best(lambda: planner(state.clone()), 1, per_round)
+            finally:
+                planner_module.safe_action_masks = safe_action_masks
             for what, time_ in times.items():
                 best[f"{what} {name}"] = min(best[f"{what} {name}"], 1e3 * time_[0])
     return best
@@ -209,13 +245,13 @@ def main() -> None:
     )
     print(
         "| AGVs | rays, pairwise | rays | ratio | shelf gaps, pairwise | shelf gaps | ratio "
-        "| step, pairwise | step | ratio |"
+        "| step, pairwise | step | ratio | planner, per distance | planner | ratio |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|" + "---:|" * 12)
     for n in args.agents:
         t = measure(n, args.worlds, args.rounds, args.per_round)
         cells = []
-        for what in ("rays", "gap", "step"):
+        for what in ("rays", "gap", "step", "planner"):
             old, new = t[f"{what} pairwise"], t[f"{what} new"]
             cells += [f"{old:.2f}", f"{new:.2f}", f"{new / old:.2f}x"]
         print(f"| {n} | " + " | ".join(cells) + " |")

@@ -99,11 +99,17 @@ def test_rays_compares_the_warehouse_geometry_with_its_pairwise_forms_on_a_step(
     rays.check_same_readings(args, kwargs)  # the same distances as the code before
     rays.check_same_gaps(env.floor, points)  # the same bits
     times = rays.measure(8, worlds=4, rounds=1, per_round=1)
-    assert set(times) == {f"{w} {f}" for w in ("rays", "gap", "step") for f in ("new", "pairwise")}
+    kinds = ("rays", "gap", "step", "planner")
+    assert set(times) == {f"{w} {f}" for w in kinds for f in ("new", "pairwise")}
+    from agv_torchrl.baselines import planner as planner_module
+    from agv_torchrl.envs.shield import safe_action_masks
+
+    assert planner_module.safe_action_masks is safe_action_masks  # undone too
     assert "static_gap" not in vars(env.floor)  # the patches are undone
     # forms that compute other values are caught
     shifted = dict(kwargs, max_range=kwargs["max_range"] + 1.0)
     original_rays, original_gap = rays.pairwise_cast_rays, rays.pairwise_static_gap
+    original_shield = rays.shield_per_distance
     try:
         rays.pairwise_cast_rays = lambda *a, **k: original_rays(*a, **shifted)
         with pytest.raises(AssertionError, match="differ"):
@@ -111,5 +117,9 @@ def test_rays_compares_the_warehouse_geometry_with_its_pairwise_forms_on_a_step(
         rays.pairwise_static_gap = lambda floor, p: original_gap(floor, p) * (1 + 1e-6)
         with pytest.raises(AssertionError, match="differ"):
             rays.check_same_gaps(env.floor, points)
+        rays.shield_per_distance = lambda **k: [~m for m in safe_action_masks(**k)]
+        with pytest.raises(AssertionError, match="actions differ"):
+            rays.check_same_plans(rays.PlannerPolicy(env), env.reset())
     finally:
         rays.pairwise_cast_rays, rays.pairwise_static_gap = original_rays, original_gap
+        rays.shield_per_distance = original_shield
