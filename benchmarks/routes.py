@@ -14,11 +14,8 @@ bit for bit, then reports milliseconds per call (best of ``--rounds`` rounds of
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import platform
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -27,24 +24,13 @@ import torch
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.envs.routes import Routes
 
-REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).parent))
+from revisions import module_at  # noqa: E402 (the benchmarks' shared loader)
 
 
 def routes_of(rev: str) -> type:
     """The ``Routes`` class of ``agv_torchrl/envs/routes.py`` at the commit ``rev``."""
-    source = subprocess.run(
-        ["git", "-C", str(REPO), "show", f"{rev}:agv_torchrl/envs/routes.py"],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
-    path = Path(tempfile.mkdtemp()) / "routes_before.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location("routes_before", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["routes_before"] = module
-    spec.loader.exec_module(module)
-    return module.Routes
+    return module_at(rev, "agv_torchrl/envs/routes.py").Routes
 
 
 def main() -> None:

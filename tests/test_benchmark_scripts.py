@@ -1,6 +1,7 @@
 """The logic of the benchmark scripts that their figures rest on (the timings are not tested)."""
 
 import importlib.util
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -123,3 +124,49 @@ def test_rays_compares_the_warehouse_geometry_with_its_pairwise_forms_on_a_step(
     finally:
         rays.pairwise_cast_rays, rays.pairwise_static_gap = original_rays, original_gap
         rays.shield_per_distance = original_shield
+
+
+def test_shared_routes_steps_both_planners_through_the_same_states():
+    shared_routes = _script("shared_routes")
+    sides = shared_routes.pair(8, worlds=2)
+    (env, planner, _), (other_env, own, _) = sides
+    assert planner.routes is env.routes and own.routes is not other_env.routes
+    shared_routes.check_same_actions(sides, steps=3)
+    assert torch.equal(
+        sides[0][2]["agents", "info", "position"], sides[1][2]["agents", "info", "position"]
+    )
+    assert all(ms > 0 for ms in shared_routes.run(sides, steps=2))
+    # a planner that acts otherwise is caught
+    sides[1][1].keep_right = 5.0
+    with pytest.raises(SystemExit, match="act differently"):
+        shared_routes.check_same_actions(sides, steps=30)
+
+
+def test_eval_gif_checks_the_gif_and_the_frames_against_the_code_before(tmp_path):
+    eval_gif = _script("eval_gif")
+    rollout, env = eval_gif.eval_rollout("warehouse_8", episodes=1)
+    from agv_torchrl.envs import rendering
+
+    frames, draw, write = eval_gif.draw_and_write(
+        rendering, rollout[:, :6], env, 1, tmp_path / "a.gif"
+    )
+    assert len(frames) == 7 and draw > 0 and write > 0
+    eval_gif.check(frames, frames, tmp_path / "a.gif")
+    # a frame drawn otherwise outside the text, or a GIF that is not its frames, is caught
+    moved = [f.copy() for f in frames]
+    moved[3][100:110, 100:110] = 0
+    with pytest.raises(SystemExit, match="frame 3: drawn otherwise"):
+        eval_gif.check(frames, moved, tmp_path / "a.gif")
+    with pytest.raises(SystemExit, match="does not read back"):
+        eval_gif.check(moved, moved, tmp_path / "a.gif")
+
+
+def test_revisions_loads_a_module_as_it_was_at_a_commit():
+    revisions = _script("revisions")
+    before = revisions.module_at("HEAD", "agv_torchrl/envs/rendering.py")
+    from agv_torchrl.envs import rendering
+
+    assert before.__name__ == "rendering_before" and before is not rendering
+    assert before.TRAIL_STEPS == rendering.TRAIL_STEPS
+    with pytest.raises(subprocess.CalledProcessError):
+        revisions.module_at("HEAD", "agv_torchrl/no_such_module.py")

@@ -142,14 +142,23 @@ class PlannerPolicy(TensorDictModuleBase):
         self.pass_radius = pass_radius
 
         inflate = inflation if inflation is not None else 2 * env.collision_distance
-        self.routes = Routes(
-            env.floor,
-            cell_size=cell_size,
-            inflation=inflate,
-            lane_penalty=lane_penalty,
-            horizon=horizon,
-            device=env.device,
-        )
+        shared = env.routes  # the path hint's routes: the same ones if built alike
+        if shared is not None and (
+            shared.cell,
+            shared.inflation,
+            shared.lane_penalty,
+            shared.horizon,
+        ) == (float(cell_size), float(inflate), float(lane_penalty), horizon):
+            self.routes = shared
+        else:
+            self.routes = Routes(
+                env.floor,
+                cell_size=cell_size,
+                inflation=inflate,
+                lane_penalty=lane_penalty,
+                horizon=horizon,
+                device=env.device,
+            )
 
     def waypoints(self, points: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """``[..., 2]``: each AGV's waypoint on its goal's route (:meth:`Routes.waypoints`)."""
@@ -168,8 +177,8 @@ class PlannerPolicy(TensorDictModuleBase):
             action = flat.get(self.out_keys[0])
             tensordict.set(self.out_keys[0], action.reshape(*batch, *action.shape[1:]))
             return tensordict
-        goal = self.routes.goal_of(target)  # [B, n]
-        waypoint = self.waypoints(pos, goal)  # [B, n, 2]
+        # the env's path hint asked for the same state's waypoints: worked out once
+        waypoint = self.routes.waypoints_to(pos, target)  # [B, n, 2]
         n = pos.shape[-2]
         if n > 1 and self.keep_right:
             # keep right: with another AGV near and ahead, steer a little to the right of

@@ -503,6 +503,17 @@ class AGVEnv(VmasCompatMixin, EnvBase):
         return self._dt
 
     @property
+    def routes(self) -> Routes | None:
+        """The :class:`~agv_torchrl.envs.routes.Routes` of the path hint (``None`` without it).
+
+        :class:`~agv_torchrl.baselines.PlannerPolicy` follows these routes when
+        its own would be the same, so that a step's waypoints are worked out
+        once for the env and the planner (:meth:`Routes.waypoints_to
+        <agv_torchrl.envs.routes.Routes.waypoints_to>`).
+        """
+        return self._routes
+
+    @property
     def obs_dim(self) -> int:
         """Size of one AGV's observation vector."""
         return list(self.observation_layout().values())[-1].stop
@@ -1090,7 +1101,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             )
         parts.append(neighbours)
         if self._routes is not None:  # the next waypoint of the route to the target
-            point = self._routes.waypoints(w.pos, self._routes.goal_of(w.target))
+            point = self._routes.waypoints_to(w.pos, w.target)
             ahead = torch.view_as_complex((point - w.pos).contiguous()) * turn.squeeze(-1)
             parts.append(torch.stack((ahead.real, ahead.imag, ahead.abs()), -1))
         return torch.cat(parts, -1), neighbour_index

@@ -222,6 +222,7 @@ def _draw(
 
     image = Image.new("RGB", (size, height), (250, 250, 250))
     draw = ImageDraw.Draw(image)
+    draw.fontmode = "1"  # text without antialiasing: a frame keeps a handful of colours
     if layout is not None:
         for xa, ya, xb, yb in layout.rectangles.tolist():
             (pa, qa), (pb, qb) = px((xa, yb)), px((xb, ya))
@@ -245,15 +246,16 @@ def _draw(
             fill=None if moving else (60, 60, 60),
             width=2,
         )
+    steps = trail.tolist()  # Python floats: px works them out as from the tensor, faster
     for i in range(trail.shape[1]):
         color = _COLORS[i % len(_COLORS)]
         tx, ty = px(target[i])
         r_goal = goal_radius * scale
         draw.ellipse((tx - r_goal, ty - r_goal, tx + r_goal, ty + r_goal), outline=color, width=2)
-        path = [px(p) for p in trail[:, i]]
+        path = [px(step[i]) for step in steps]
         if len(path) > 1:
             draw.line(path, fill=color, width=1)
-        x, y = px(trail[-1, i])
+        x, y = px(steps[-1][i])
         r = max(0.04 * scale, 3)
         draw.ellipse((x - r, y - r, x + r, y + r), fill=color if not reached[i] else (0, 200, 0))
         h = float(heading[i])
@@ -271,6 +273,12 @@ def _draw(
 def write_gif(frames: list[np.ndarray], path: str | Path, *, fps: int = 10) -> Path:
     """Writes RGB frames to an animated GIF and returns its path.
 
+    Frames of at most 256 colours in all (what :func:`render_frames` draws)
+    are written with one palette of exactly their colours, so the GIF holds
+    the frames pixel for pixel, without quantising each frame on its own;
+    other frames (more colours, or of different sizes) are quantised by
+    Pillow frame by frame.
+
     Examples:
         >>> import tempfile, os
         >>> frames = [np.zeros((8, 8, 3), np.uint8), np.full((8, 8, 3), 255, np.uint8)]
@@ -280,8 +288,42 @@ def write_gif(frames: list[np.ndarray], path: str | Path, *, fps: int = 10) -> P
     """
     if not frames:
         raise ValueError("frames is empty: expected at least one RGB frame")
+    for i, frame in enumerate(frames):
+        if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[-1] != 3:
+            raise ValueError(
+                f"frames[{i}]: {frame.dtype} array of shape {frame.shape}; expected uint8 "
+                "RGB frames [height, width, 3]"
+            )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    images = [Image.fromarray(f) for f in frames]
+    images = _palette_images(frames)
+    if images is None:
+        images = [Image.fromarray(f) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     return path
+
+
+def _palette_images(frames: list[np.ndarray]) -> list[Image.Image] | None:
+    """The frames as palette images sharing one palette of their colours; ``None`` past 256."""
+    if any(f.shape != frames[0].shape for f in frames):
+        return None
+    present = np.zeros(1 << 24, dtype=bool)  # which 24-bit colours occur
+    for frame in frames:
+        present[_colour_codes(frame)] = True
+    colours = np.flatnonzero(present)
+    if len(colours) > 256:
+        return None
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(
+        np.stack((colours >> 16, (colours >> 8) & 255, colours & 255), -1)
+        .astype(np.uint8)
+        .tobytes()
+    )
+    # each colour is in the palette, so the nearest palette entry is the colour itself
+    return [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+
+
+def _colour_codes(frame: np.ndarray) -> np.ndarray:
+    """``[H, W]`` each pixel's colour as one 24-bit integer."""
+    red, green, blue = (frame[..., c].astype(np.uint32) for c in range(3))
+    return (red << 16) | (green << 8) | blue

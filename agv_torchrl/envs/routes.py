@@ -71,6 +71,8 @@ class Routes:
         dev = torch.device(device) if device is not None else floor.goal_slots.device
         self.floor = floor
         self.cell = float(cell_size)
+        self.inflation = float(inflation)
+        self.lane_penalty = float(lane_penalty)
         self.horizon = horizon
         layout = floor.layout
         x0, _, _, y1 = layout.bounds
@@ -120,6 +122,7 @@ class Routes:
         #: from each cell (steepest descent, see :meth:`waypoints`), worked out once
         self.paths = self._descent_paths()
         self._centres: dict[torch.dtype, torch.Tensor] = {}  # [rows * cols, 2] per dtype
+        self._last: tuple | None = None  # see waypoints_to
 
     @staticmethod
     def _lane_costs(floor: Floor, centres: torch.Tensor, penalty: float) -> torch.Tensor:
@@ -183,6 +186,26 @@ class Routes:
         """``[...]`` the index of the goal slot nearest each target ``[..., 2]``."""
         return torch.cdist(target, self.goal_slots).argmin(-1)
 
+    def waypoints_to(self, points: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """``waypoints(points, goal_of(target))``, worked out once per state.
+
+        An env with ``path_hint`` and the planner that drives it ask for the
+        waypoints of the same state once per step each: the planner reads the
+        positions and targets the step handed out, the same tensor objects. The
+        last call's result is kept with those tensors and their version counters,
+        and returned again while they are the ones asked for and none of the
+        three changed in place; any other tensor (even one with the same
+        values), or one changed in place, is worked out anew.
+        """
+        last = self._last
+        kept = last is not None and last[0] is points and last[1] is target
+        if kept and last[3] == _versions(points, target, last[2]):
+            return last[2]
+        result = self.waypoints(points, self.goal_of(target))
+        versions = _versions(points, target, result)
+        self._last = None if versions is None else (points, target, result, versions)
+        return result
+
     def waypoints(self, points: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """``[..., 2]``: the farthest point within ``horizon`` cells along each route that is in sight.
 
@@ -212,3 +235,10 @@ class Routes:
         rank = torch.arange(1, self.horizon + 1, device=points.device) * seen
         pick = rank.argmax(-1, keepdim=True)
         return path.gather(-2, pick.unsqueeze(-1).expand(*pick.shape, 2)).squeeze(-2)
+
+
+def _versions(*tensors: torch.Tensor) -> tuple[int, ...] | None:
+    """The tensors' version counters (bumped by every in-place change); ``None`` for inference tensors."""
+    if any(t.is_inference() for t in tensors):
+        return None
+    return tuple(t._version for t in tensors)

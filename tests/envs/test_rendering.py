@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from PIL import Image
+from PIL import Image, ImageSequence
 from tensordict import TensorDict
 
 from agv_torchrl.envs import AGVEnv
@@ -169,3 +169,49 @@ class TestWriteGif:
     def test_no_frames(self, tmp_path):
         with pytest.raises(ValueError, match="frames is empty"):
             write_gif([], tmp_path / "x.gif")
+
+    @staticmethod
+    def read_back(path):
+        with Image.open(path) as gif:
+            return [np.asarray(frame.convert("RGB")) for frame in ImageSequence.Iterator(gif)]
+
+    def test_drawn_frames_come_back_pixel_for_pixel(self, tmp_path):
+        # a warehouse floor: shelves, stations, trails, text; fewer than 256 colours
+        env = AGVEnv(
+            num_envs=1,
+            n_agents=4,
+            n_obstacles=0,
+            n_moving_obstacles=0,
+            layout="warehouse_small",
+            tasks="lifelong",
+            seed=0,
+        )
+        torch.manual_seed(0)
+        frames = render_frames(env.rollout(12, break_when_any_done=False), **env.render_options)
+        # drawn in a handful of colours (text without antialiasing): one palette for all
+        assert len(np.unique(np.stack(frames).reshape(-1, 3), axis=0)) <= 256
+        back = self.read_back(write_gif(frames, tmp_path / "floor.gif"))
+        assert len(back) == len(frames)
+        for frame, read in zip(frames, back, strict=True):
+            np.testing.assert_array_equal(read, frame)
+
+    def test_frames_of_many_colours_are_quantised_by_pillow(self, tmp_path):
+        gen = np.random.default_rng(0)
+        frames = [gen.integers(0, 256, (24, 32, 3), dtype=np.uint8) for _ in range(3)]
+        back = self.read_back(write_gif(frames, tmp_path / "noise.gif"))
+        assert len(back) == 3 and back[0].shape == (24, 32, 3)
+        # frames of different sizes take the same way
+        sizes = [np.zeros((8, 8, 3), np.uint8), np.full((8, 12, 3), 255, np.uint8)]
+        assert write_gif(sizes, tmp_path / "sizes.gif").exists()
+
+    @pytest.mark.parametrize(
+        "frame",
+        [
+            np.zeros((8, 8, 3), np.float32),
+            np.zeros((8, 8), np.uint8),
+            np.zeros((8, 8, 4), np.uint8),
+        ],
+    )
+    def test_frames_that_are_not_uint8_rgb_are_refused(self, tmp_path, frame):
+        with pytest.raises(ValueError, match=r"frames\[1\].*expected uint8 RGB"):
+            write_gif([np.zeros((8, 8, 3), np.uint8), frame], tmp_path / "x.gif")

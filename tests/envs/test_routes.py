@@ -82,6 +82,78 @@ def _write_map(path, rows):
     return path
 
 
+class TestWaypointsOfAState:
+    """``Routes.waypoints_to``: the waypoints of a state worked out once for the env and the planner."""
+
+    def test_the_same_tensors_give_the_kept_result_and_changes_give_a_new_one(self):
+        env = warehouse()
+        routes = Routes(env.floor, inflation=2 * env.collision_distance)
+        w = env._world
+        pos, target = w.pos.clone(), w.target.clone()
+        first = routes.waypoints_to(pos, target)
+        assert torch.equal(first, routes.waypoints(pos, routes.goal_of(target)))
+        assert routes.waypoints_to(pos, target) is first  # the kept result
+        # equal values in another tensor: worked out anew (kept by identity only)
+        again = routes.waypoints_to(pos.clone(), target)
+        assert again is not first and torch.equal(again, first)
+        # a tensor changed in place since: worked out anew, for its new values
+        routes.waypoints_to(pos, target)
+        pos[:, 0] = env.floor.goal_slots[0]
+        moved = routes.waypoints_to(pos, target)
+        assert torch.equal(moved, routes.waypoints(pos, routes.goal_of(target)))
+        assert not torch.equal(moved, first)
+        target[:, 1] = env.floor.goal_slots[-1]
+        retargeted = routes.waypoints_to(pos, target)
+        assert torch.equal(retargeted, routes.waypoints(pos, routes.goal_of(target)))
+        # the result changed in place by a caller is not handed out again
+        retargeted.zero_()
+        assert torch.equal(
+            routes.waypoints_to(pos, target), routes.waypoints(pos, routes.goal_of(target))
+        )
+
+    def test_inference_tensors_are_worked_out_every_time(self):
+        env = warehouse()
+        routes = Routes(env.floor, inflation=2 * env.collision_distance)
+        with torch.inference_mode():
+            pos, target = env._world.pos.clone(), env._world.target.clone()
+            first = routes.waypoints_to(pos, target)
+            second = routes.waypoints_to(pos, target)
+        assert second is not first and torch.equal(first, second)
+
+    def test_the_planner_follows_the_env_s_routes_when_they_are_its_own(self):
+        from agv_torchrl.baselines import PlannerPolicy
+
+        env = warehouse(path_hint=True)
+        planner = PlannerPolicy(env)
+        assert planner.routes is env.routes
+        # other routes than the hint's, or no hint: the planner builds its own
+        assert PlannerPolicy(env, horizon=5).routes is not env.routes
+        assert PlannerPolicy(env, lane_penalty=0.0).routes is not env.routes
+        assert warehouse().routes is None and PlannerPolicy(warehouse()).routes is not None
+
+    def test_a_planner_on_shared_routes_acts_as_one_on_its_own(self, monkeypatch):
+        from agv_torchrl.baselines import PlannerPolicy
+
+        env = warehouse(path_hint=True)
+        shared, own = PlannerPolicy(env), PlannerPolicy(env)
+        own.routes = Routes(env.floor, inflation=2 * env.collision_distance)
+        worked_out = []
+        waypoints = env.routes.waypoints
+        monkeypatch.setattr(
+            env.routes, "waypoints", lambda *a: worked_out.append(1) or waypoints(*a)
+        )
+        td = env.reset()
+        for _ in range(40):
+            expected = own(td.clone())["agents", "action"]
+            before = len(worked_out)
+            # the state the step handed out, whose waypoints the step worked out already
+            action = shared(td)["agents", "action"]
+            assert len(worked_out) == before
+            assert torch.equal(action, expected)
+            td = env.step_and_maybe_reset(td)[1]
+        assert len(worked_out) >= 40  # the env's own, once per step
+
+
 class TestReachability:
     def test_a_map_s_stations_go_in_its_largest_part(self, tmp_path, caplog):
         # a walled room at the middle of the left edge, where the pick station would go
