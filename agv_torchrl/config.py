@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import re
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,7 +27,7 @@ from agv_torchrl.baselines.teacher import TEACHERS
 from agv_torchrl.data.buffers import REDUCTIONS, SAMPLERS
 from agv_torchrl.envs.params import AGVEnvParams, scenario_fields
 from agv_torchrl.envs.validation import checked_device
-from agv_torchrl.modules.critics import CRITICS
+from agv_torchrl.modules.critics import CRITICS, check_critic_world
 from agv_torchrl.modules.distributions import GRADIENTS
 from agv_torchrl.objectives.maddpg import ACTOR_UPDATES
 
@@ -403,6 +403,14 @@ class Config:
                 "of the action table; train continuous actions without one (agv-train: "
                 "teacher=none env_rules=stop)"
             )
+        if teacher != "none" and self.env.kinematics == "bicycle":
+            raise ValueError(
+                f"algo.teacher={teacher!r} with env.kinematics='bicycle': the teacher's arcs "
+                "model the unicycle (a turn rate where the bicycle takes a steering rate), so "
+                "its labels would be wrong; train the bicycle without one (agv-train: "
+                "teacher=none env_rules=stop)"
+            )
+        check_critic_world(self.algo.critic, layout=self.env.layout is not None)
         if teacher == "planner" and self.env.layout is None:
             raise ValueError(
                 "algo.teacher='planner' plans on a layout's grid: use env=warehouse_N (or set "
@@ -479,7 +487,6 @@ def check_known_keys(cfg: DictConfig, prefix: str = "") -> None:
         ValueError: train.num_env=8: not a key of train.*; did you mean train.num_envs? (expected one of: episodes, num_envs, batch_size, update_every, learning_starts, progress, compile, compile_mode)
     """
     import dataclasses
-    import difflib
 
     from omegaconf import DictConfig, OmegaConf
 
@@ -492,17 +499,75 @@ def check_known_keys(cfg: DictConfig, prefix: str = "") -> None:
             continue
         node = cfg._get_node(key, validate_access=False)
         value = OmegaConf.to_container(node) if OmegaConf.is_config(node) else node._value()
-        match = difflib.get_close_matches(str(key), names, n=1)
-        section = f"{prefix[:-1]}.*" if prefix else "the config"
-        raise ValueError(
-            f"{prefix}{key}={value!r}: not a key of {section}"
-            + (f"; did you mean {prefix}{match[0]}?" if match else "")
-            + f" (expected one of: {', '.join(names)})"
-        )
+        raise ValueError(_not_a_key(f"{prefix}{key}={value!r}", prefix, str(key), names))
     for name in names:
         node = cfg._get_node(name)
         if isinstance(node, DictConfig) and not node._is_none() and not node._is_missing():
             check_known_keys(node, f"{prefix}{name}.")
+
+
+def _not_a_key(assignment: str, prefix: str, key: str, names: Sequence[str]) -> str:
+    """Why ``assignment`` (of ``prefix + key``, not one of ``names``) is refused: the nearest name."""
+    import difflib
+
+    match = difflib.get_close_matches(key, names, n=1)
+    section = f"{prefix[:-1]}.*" if prefix else "the config"
+    return (
+        f"{assignment}: not a key of {section}"
+        + (f"; did you mean {prefix}{match[0]}?" if match else "")
+        + f" (expected one of: {', '.join(names)})"
+    )
+
+
+def config_groups() -> list[str]:
+    """The config groups of ``conf/`` (``env``, ``algo``, ...): what a bare ``name=option`` chooses.
+
+    Examples:
+        >>> {"env", "algo", "teacher"} <= set(config_groups())
+        True
+    """
+    return sorted(p.name for p in Path(config_dir()).iterdir() if p.is_dir())
+
+
+def check_override_keys(overrides: Sequence[str], schema: type, groups: Sequence[str] = ()) -> None:
+    """Refuses a command line's ``key=value`` whose key ``schema`` lacks, naming the nearest.
+
+    Hydra answers such a typo (``agv-train train.num_env=8``) with "Could not
+    override 'train.num_env'. To append to your config use
+    +train.num_env=8", which points away from the fix; this check, run on the
+    arguments before Hydra composes the config, says which key was meant.
+    ``groups`` are the config groups a bare ``name=option`` may also choose.
+    Added keys (``+``, ``++``), deletions (``~``), Hydra's own keys
+    (``hydra.*``, ``hydra/...``), flags and the keys below a section's fields
+    are left to Hydra.
+
+    Examples:
+        >>> check_override_keys(["env=dual_agv", "train.num_envs=8", "-m"], Config, ["env"])
+        >>> check_override_keys(["train.num_env=8"], Config)
+        Traceback (most recent call last):
+        ...
+        ValueError: train.num_env=8: not a key of train.*; did you mean train.num_envs? (expected one of: episodes, num_envs, batch_size, update_every, learning_starts, progress, compile, compile_mode)
+    """
+    import dataclasses
+    import typing
+
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    hints = typing.get_type_hints(schema)
+    top = sorted({*fields, *groups})
+    for override in overrides:
+        key, equals, _ = override.partition("=")
+        if not equals or key[:1] in "-+~" or "/" in key or key.split(".")[0] == "hydra":
+            continue
+        first, _, rest = key.partition(".")
+        if first not in fields and first not in groups:
+            raise ValueError(_not_a_key(override, "", first, top))
+        section = hints.get(first)
+        if not rest or not dataclasses.is_dataclass(section):
+            continue
+        names = [f.name for f in dataclasses.fields(section)]
+        second = rest.split(".")[0]
+        if second not in names:
+            raise ValueError(_not_a_key(override, f"{first}.", second, names))
 
 
 def compose_config(overrides: list[str] | tuple[str, ...] = ()) -> Config:

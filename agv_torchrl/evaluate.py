@@ -8,12 +8,20 @@ Examples (shell)::
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from agv_torchrl.config import check_known_keys, config_dir, exit_on, register_configs
+from agv_torchrl.config import (
+    EvaluateConfig,
+    check_known_keys,
+    check_override_keys,
+    config_dir,
+    exit_on,
+    register_configs,
+)
 from agv_torchrl.training import evaluate_checkpoint
 from agv_torchrl.training.checkpoint import CheckpointError
 from agv_torchrl.training.evaluation import check_evaluation_arguments
@@ -59,6 +67,8 @@ def _main(cfg: DictConfig) -> dict:
 def main() -> dict:
     """``agv-eval``: registers the config schemas, then runs the Hydra app."""
     register_configs()
+    with exit_on("agv-eval", ValueError):  # a typo'd key: the key meant (see check_override_keys)
+        check_override_keys(sys.argv[1:], EvaluateConfig)
     return _main()
 
 

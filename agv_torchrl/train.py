@@ -26,12 +26,21 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from agv_torchrl.config import Config, config_dir, exit_on, register_configs, to_config
+from agv_torchrl.config import (
+    Config,
+    check_override_keys,
+    config_dir,
+    config_groups,
+    exit_on,
+    register_configs,
+    to_config,
+)
 from agv_torchrl.training import RunDir, Trainer, run_dir_of
 from agv_torchrl.training.checkpoint import CheckpointError, check_same_run, read_checkpoint
 from agv_torchrl.training.run_dir import final_eval_problem, read_metrics
@@ -181,6 +190,9 @@ def _objective(config: Config, run: RunDir, episode: int) -> float:
 def main() -> None:
     """``agv-train``: registers the config schemas, then runs the Hydra app."""
     register_configs()
+    # a typo'd key (train.num_env=8): the key meant, before Hydra's advice to add it with +
+    with exit_on("agv-train", ValueError):
+        check_override_keys(sys.argv[1:], Config, config_groups())
     return _main()
 
 

@@ -9,8 +9,10 @@ from agv_torchrl.config import (
     AlgoConfig,
     Config,
     EnvConfig,
+    check_override_keys,
     config_dir,
     config_from_dict,
+    config_groups,
     register_configs,
     to_config,
 )
@@ -135,6 +137,19 @@ class TestRulesOfTheWorld:
         assert (wh.train.update_every, wh.eval.interval) == (25, 32)
         assert wh.checkpoint.best == "throughput"
         assert to_config(_compose("checkpoint.best=coverage")).checkpoint.best == "coverage"
+
+    def test_the_bicycle_is_not_taught_by_a_unicycle_teacher(self):
+        with pytest.raises(
+            ValueError, match="env.kinematics='bicycle'.*teacher=none env_rules=stop"
+        ):
+            to_config(_compose("env_rules=stop", "env.kinematics=bicycle"))
+        cfg = to_config(_compose("env_rules=stop", "teacher=none", "env.kinematics=bicycle"))
+        assert cfg.env.kinematics == "bicycle"
+
+    def test_the_neighbour_critic_is_refused_before_any_work_off_a_layout(self):
+        with pytest.raises(ValueError, match="algo.critic='neighbours' .* algo.critic=mlp"):
+            to_config(_compose("algo.critic=neighbours"))
+        assert to_config(_compose("env=warehouse_8", "algo.critic=neighbours"))
 
     def test_the_planner_teaches_only_on_a_layout(self):
         with pytest.raises(ValueError, match="algo.teacher='planner' plans on a layout"):
@@ -273,6 +288,46 @@ class TestNonsenseIsRefused:
     def test_refused_before_any_work(self, overrides, message):
         with pytest.raises(ValueError, match=re.escape(message)):
             to_config(_compose(*overrides))
+
+    @pytest.mark.parametrize(
+        "overrides,message",
+        [
+            (
+                ["train.num_env=8"],
+                "train.num_env=8: not a key of train.*; did you mean train.num_envs?",
+            ),
+            (["seed=1", "sed=2"], "sed=2: not a key of the config; did you mean seed?"),
+            (["envv=dual_agv"], "envv=dual_agv: not a key of the config; did you mean env?"),
+            (["env.n_agent=3"], "env.n_agent=3: not a key of env.*; did you mean env.n_agents?"),
+        ],
+    )
+    def test_a_command_line_typo_names_the_key_meant(self, overrides, message):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            check_override_keys(overrides, Config, config_groups())
+
+    def test_what_the_command_line_check_leaves_to_hydra(self):
+        # group choices, added and deleted keys, Hydra's own keys, flags, deeper keys
+        check_override_keys(
+            [
+                "env=warehouse_8",
+                "+experiment=warehouse",
+                "+train.extra=1",
+                "++seed=3",
+                "~logger",
+                "hydra.run.dir=x",
+                "hydra/launcher=joblib",
+                "-m",
+                "--cfg",
+                "job",
+                "algo.critic=mlp",
+                "env.layout.x=1",
+            ],
+            Config,
+            config_groups(),
+        )
+        # what each of those choices composes to is Hydra's to check
+        for overrides in (["env=warehouse_8"], ["algo.critic=mlp"], ["++seed=3"]):
+            assert to_config(_compose(*overrides))
 
     def test_the_unknown_key_message_names_the_close_match(self):
         with pytest.raises(ValueError) as err:

@@ -86,6 +86,29 @@ class TestCommandLine:
         assert nomap.returncode == 1 and "Traceback" not in nomap.stderr
         assert nomap.stderr.startswith("agv-train: error: map file ") and "nope.map" in nomap.stderr
 
+    def test_a_typo_d_key_names_the_key_meant_and_writes_nothing(self, tmp_path):
+        out = _run(["train.num_env=8"], cwd=tmp_path)
+        assert out.returncode == 1 and "Traceback" not in out.stderr
+        assert out.stderr.startswith(
+            "agv-train: error: train.num_env=8: not a key of train.*; did you mean train.num_envs?"
+        )
+        assert not (tmp_path / "outputs").exists()  # refused before Hydra made a run directory
+        sweep = _run(["-m", "seed=0,1", "sed=2"], cwd=tmp_path)
+        assert sweep.returncode == 1 and "sed=2: not a key of the config; did you mean seed?" in (
+            sweep.stderr
+        )
+        evaluation = subprocess.run(
+            [sys.executable, "-m", "agv_torchrl.evaluate", "chekpoint=run"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert evaluation.returncode == 1
+        assert "chekpoint=run: not a key of the config; did you mean checkpoint?" in (
+            evaluation.stderr
+        )
+
     @pytest.mark.parametrize("launcher", ["basic", "joblib"])
     def test_multirun_of_two_jobs(self, tmp_path, launcher):
         extra = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"] if launcher == "joblib" else []

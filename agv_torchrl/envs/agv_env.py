@@ -464,7 +464,7 @@ class AGVEnv(VmasCompatMixin, EnvBase):
             raise ValueError(
                 "action_mask=True with continuous_actions=True: the shield masks rows of the "
                 "action table, which continuous actions do not use; turn one of them off "
-                "(agv-train: env.action_mask=false, or env_rules=safe or env_rules=paper)"
+                "(agv-train: env.action_mask=false, or env_rules=stop or env_rules=paper)"
             )
         self.action_mask = action_mask
         self.terminate_on_completion = terminate_on_completion

@@ -19,6 +19,24 @@ from agv_torchrl.modules.neighbour_critic import NeighbourCritic
 CRITICS = ("mlp", "neighbours")
 
 
+def check_critic_world(critic: str, *, layout: bool) -> None:
+    """Refuses the neighbour critic for a world without a layout, which observes no neighbours.
+
+    Examples:
+        >>> check_critic_world("neighbours", layout=True)
+        >>> check_critic_world("neighbours", layout=False)
+        Traceback (most recent call last):
+        ...
+        ValueError: algo.critic='neighbours' values each AGV from its nearest AGVs, which only a world with a layout observes: use env=warehouse_N (or set env.layout), or algo.critic=mlp
+    """
+    if critic == "neighbours" and not layout:
+        raise ValueError(
+            "algo.critic='neighbours' values each AGV from its nearest AGVs, which only a "
+            "world with a layout observes: use env=warehouse_N (or set env.layout), or "
+            "algo.critic=mlp"
+        )
+
+
 class _Concat(torch.nn.Module):
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return torch.cat((observation, action.to(observation.dtype)), dim=-1)

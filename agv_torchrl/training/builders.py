@@ -21,6 +21,7 @@ from agv_torchrl.config import Config, in_section
 from agv_torchrl.data import make_replay_buffer
 from agv_torchrl.envs import AGVEnv
 from agv_torchrl.modules import make_actor, make_critic
+from agv_torchrl.modules.critics import check_critic_world
 from agv_torchrl.objectives import MADDPGLoss
 
 
@@ -114,12 +115,7 @@ def make_learner(cfg: Config, env: AGVEnv) -> Learner:
             mask_key=("agents", "action_mask") if env.action_mask else None,
             device=cfg.device,
         )
-        if algo.critic == "neighbours" and env.floor is None:
-            raise ValueError(
-                "algo.critic='neighbours' values each AGV from its nearest AGVs, which only a "
-                "world with a layout observes: use env=warehouse_N (or set env.layout), or "
-                "algo.critic=mlp"
-            )
+        check_critic_world(algo.critic, layout=env.floor is not None)
         critic = make_critic(
             n_agents=env.n_agents,
             observation_dim=env.obs_dim,
