@@ -11,7 +11,7 @@ class ForeachSoftUpdate(SoftUpdate):
 
     ``SoftUpdate.step`` walks the loss's nested parameter tensordicts and
     lerps each target towards its source, one key lookup and one kernel per
-    tensor (about 0.36 ms per update for the default's two 2x64 networks on one
+    tensor (about 0.33-0.34 ms per update for the default's two 2x64 networks on one
     CPU thread). This subclass pairs the target and source tensors once, when
     the updater is initialised, and lerps them all in one call: the same
     operation on the same numbers (``target + (1 - eps) (source - target)``),

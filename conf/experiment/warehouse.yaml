@@ -27,7 +27,9 @@ eval:
   # warehouse_16 seed whose last policy only turned on the spot; docs/results.md#learning-fleets)
   interval: 32
   episodes: 16
-  # 1000 AGV-episodes at 8 AGVs; agv-eval and benchmarks/warehouse_learning.py scale it to n
+  # 1000 AGV-episodes at 8 AGVs (125 worlds at any fleet size); benchmarks/warehouse_learning.py
+  # evaluate runs ceil(1000 / n) worlds for n AGVs, while agv-eval runs `episodes` worlds as
+  # given (default 1000): pass episodes=125 for 8 AGVs
   final_episodes: 125
 buffer:
   capacity: 200000
