@@ -710,13 +710,13 @@ class EvaluateConfig:
     """``agv-eval``'s config (``conf/evaluate.yaml``; the arguments of ``evaluate_checkpoint``).
 
     Examples:
-        >>> EvaluateConfig(checkpoint="run").episodes
-        1000
+        >>> print(EvaluateConfig(checkpoint="run").episodes)  # the run's own final evaluation
+        None
     """
 
     checkpoint: str = "???"  # omegaconf.MISSING: agv-eval says that it is required
-    episodes: int = 1000
-    seed: int = 2_000_003
+    episodes: int | None = None  # the run's eval.final_episodes (1000 if it had none)
+    seed: int | None = None  # the run's eval.final_seed
     gif_episodes: int = 3
     out_dir: str | None = None
     device: str | None = None

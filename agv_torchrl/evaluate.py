@@ -52,7 +52,8 @@ def _main(cfg: DictConfig) -> dict:
             out_dir=cfg.out_dir,
             device=cfg.device,
         )
-    for name in ("coverage", "collision_rate", "reward"):
+    fleet = ("throughput",) if "throughput" in summary else ()  # a layout's lifelong tasks
+    for name in ("coverage", "collision_rate", "reward", *fleet):
         log.info(
             "%-15s %.4f ± %.4f (95%% CI, %d episodes)",
             name,

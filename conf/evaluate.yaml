@@ -1,4 +1,4 @@
-# agv-eval's config: agv-eval checkpoint=PATH [episodes=1000] [seed=...]
+# agv-eval's config: agv-eval checkpoint=PATH [episodes=N] [seed=S]
 defaults:
   - evaluate_schema  # the types (agv_torchrl/config.py::EvaluateConfig)
   - _self_
@@ -6,8 +6,8 @@ defaults:
   # in the working directory)
   - override hydra/job_logging: stdout
 checkpoint: ???        # a .pt file written by agv-train, or its run directory
-episodes: 1000         # held-out evaluation episodes
-seed: 2_000_003        # evaluation worlds; disjoint from training (seed) and periodic eval (eval.seed)
+episodes: null         # held-out evaluation episodes (null: the run's eval.final_episodes, 1000 if none)
+seed: null             # evaluation worlds (null: the run's eval.final_seed, 2000003 by default; disjoint from training and periodic eval)
 gif_episodes: 3        # episodes drawn into eval.gif (0: no GIF)
 out_dir: null          # where eval.json and eval.gif go (default: RUN/evaluations/<checkpoint>_seed<seed>_episodes<episodes>)
 device: null           # default: the run's device

@@ -18,6 +18,9 @@ from agv_torchrl.training.run_dir import RunDir, run_dir_of
 
 #: worlds simulated at once by :func:`evaluate_checkpoint` (more episodes run in chunks)
 CHECKPOINT_EVAL_WORLDS = 1000
+#: :func:`evaluate_checkpoint`'s episodes for a run that had no final evaluation
+#: (``eval.final_episodes=0``): the default ``eval.final_episodes``
+DEFAULT_EPISODES = 1000
 #: AGV-steps one chunk of :func:`evaluate_checkpoint` may hold (its rollout is kept whole
 #: in memory: 125 worlds x 500 steps x 64 AGVs would be 4e6, several GB beside the run's
 #: replay buffer)
@@ -83,7 +86,7 @@ def default_out_dir(checkpoint: str | Path, seed: int, episodes: int) -> Path:
 
 
 def check_evaluation_arguments(
-    *, episodes: int, seed: int, gif_episodes: int, out_dir: str | Path | None
+    *, episodes: int | None, seed: int | None, gif_episodes: int, out_dir: str | Path | None
 ) -> None:
     """Refuses the arguments of :func:`evaluate_checkpoint` that it could not use, before any work.
 
@@ -93,9 +96,11 @@ def check_evaluation_arguments(
         ...
         ValueError: episodes=0: expected an integer >= 1
     """
-    check_int("episodes", episodes, 1)
+    if episodes is not None:  # None: the run's own (see evaluate_checkpoint)
+        check_int("episodes", episodes, 1)
     check_int("gif_episodes", gif_episodes, 0)
-    check_int("seed", seed, 0)
+    if seed is not None:
+        check_int("seed", seed, 0)
     if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise ValueError(
             f"out_dir={str(out_dir)!r} is a file: expected a directory (or a new path)"
@@ -105,8 +110,8 @@ def check_evaluation_arguments(
 def evaluate_checkpoint(
     checkpoint: str | Path,
     *,
-    episodes: int = 1000,
-    seed: int = 2_000_003,
+    episodes: int | None = None,
+    seed: int | None = None,
     gif_episodes: int = 3,
     out_dir: str | Path | None = None,
     device: str | None = None,
@@ -116,8 +121,12 @@ def evaluate_checkpoint(
 
     Args:
         checkpoint: a ``.pt`` file written by ``agv-train``, or its run directory.
-        episodes: held-out evaluation episodes (one world each).
-        seed: the evaluation worlds' seed.
+        episodes: held-out evaluation episodes (one world each); ``None``: the
+            run's own final evaluation's, ``eval.final_episodes`` (1000 if the
+            run had none), so that a fleet's evaluation keeps its run's size.
+        seed: the evaluation worlds' seed; ``None``: the run's
+            ``eval.final_seed``, so that the defaults repeat the run's final
+            evaluation on its worlds.
         gif_episodes: episodes drawn into ``eval.gif`` (0: no GIF).
         out_dir: where ``eval.json`` and ``eval.gif`` go (default:
             :func:`default_out_dir`, inside the run).
@@ -134,6 +143,11 @@ def evaluate_checkpoint(
         episodes=episodes, seed=seed, gif_episodes=gif_episodes, out_dir=out_dir
     )
     trained = load_checkpoint(checkpoint, device=device)
+    run_eval = trained.config.eval
+    if episodes is None:
+        episodes = run_eval.final_episodes or DEFAULT_EPISODES
+    if seed is None:
+        seed = run_eval.final_seed
     state_path = trained.path
     scenario = trained.config.env
     env = trained.make_env(

@@ -28,8 +28,7 @@ eval:
   interval: 32
   episodes: 16
   # 1000 AGV-episodes at 8 AGVs (125 worlds at any fleet size); benchmarks/warehouse_learning.py
-  # evaluate runs ceil(1000 / n) worlds for n AGVs, while agv-eval runs `episodes` worlds as
-  # given (default 1000): pass episodes=125 for 8 AGVs
+  # evaluate runs ceil(1000 / n) worlds for n AGVs; agv-eval's default is this run's value
   final_episodes: 125
 buffer:
   capacity: 200000

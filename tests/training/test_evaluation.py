@@ -27,6 +27,25 @@ class TestEvaluate:
         again = evaluate_checkpoint(tmp_path, episodes=30, seed=5, gif_episodes=0)
         assert again["coverage"] == summary["coverage"]  # deterministic on fixed seeds
 
+    def test_the_defaults_repeat_the_run_s_final_evaluation(
+        self, tiny_config, tmp_path, monkeypatch
+    ):
+        # the run's own eval.final_episodes and eval.final_seed: a fleet keeps its run's size
+        cfg = tiny_config(eval={"final_episodes": 12, "final_seed": 77})
+        Trainer(cfg, tmp_path).train()
+        summary = evaluate_checkpoint(tmp_path, gif_episodes=0)
+        assert (summary["episodes"], summary["seed"]) == (12, 77)
+        final = json.loads((tmp_path / "eval.json").read_text())  # the run's, of last.pt
+        assert summary["coverage"] == final["coverage"] and summary["reward"] == final["reward"]
+        assert summary["out_dir"] == str(tmp_path / "evaluations" / "last_seed77_episodes12")
+        # a run without a final evaluation: the default eval.final_episodes
+        from agv_torchrl.training import evaluation
+
+        other = tmp_path / "other"
+        Trainer(tiny_config(eval={"final_episodes": 0}), other).train()
+        monkeypatch.setattr(evaluation, "DEFAULT_EPISODES", 9)
+        assert evaluate_checkpoint(other, gif_episodes=0)["episodes"] == 9
+
     def test_large_fleets_are_evaluated_in_chunks_of_bounded_memory(
         self, tiny_config, tmp_path, monkeypatch
     ):
@@ -73,6 +92,7 @@ class TestEvaluate:
         )
         assert summary["episodes"] == 20 and summary["seed"] == 3
         assert "coverage" in out.stdout and "95% CI" in out.stdout
+        assert "throughput" not in out.stdout  # a layout's metric only
         missing = agv_eval(f"checkpoint={tmp_path}/nope.pt")
         assert missing.returncode != 0 and "nope.pt" in missing.stderr
         # one line that says what is wrong, no traceback; nothing logged into the working dir
