@@ -6,6 +6,32 @@ import torch
 os.environ.setdefault("RL_WARNINGS", "False")
 torch.set_num_threads(1)
 
+#: the longest tests (subprocesses of agv-train, the tutorials, torch.compile), longest
+#: first; run first, so that ``-n 2`` ends on short tests instead of one worker waiting
+#: for the other's last long test (about a minute to three each on the 2-core machine)
+LONG_FIRST = (
+    "tests/test_docs.py::TestExamples::test_page_examples_run[tutorials/04_sweeps.md]",
+    "tests/test_device_check.py",
+    "tests/test_launchers.py",
+    "tests/training/test_compile.py",
+    "tests/test_train_cli.py",
+    "tests/test_docs.py",
+    "tests/training/test_evaluation.py",
+    "tests/analysis/test_report.py",
+)
+
+
+def pytest_collection_modifyitems(items):
+    """Moves the :data:`LONG_FIRST` tests to the front, in its order (the rest keep theirs)."""
+
+    def rank(item):
+        node = item.nodeid
+        return next(
+            (i for i, prefix in enumerate(LONG_FIRST) if node.startswith(prefix)), len(LONG_FIRST)
+        )
+
+    items.sort(key=rank)  # stable: the same order on every xdist worker
+
 
 def make_tiny_config(**sections):
     """A run of a few seconds: 4 worlds, 8 episodes, small batches and buffer.

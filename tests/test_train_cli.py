@@ -86,35 +86,47 @@ class TestCommandLine:
         assert nomap.returncode == 1 and "Traceback" not in nomap.stderr
         assert nomap.stderr.startswith("agv-train: error: map file ") and "nope.map" in nomap.stderr
 
-    def test_a_typo_d_key_names_the_key_meant_and_writes_nothing(self, tmp_path):
-        out = _run(["train.num_env=8"], cwd=tmp_path)
-        assert out.returncode == 1 and "Traceback" not in out.stderr
-        assert out.stderr.startswith(
-            "agv-train: error: train.num_env=8: not a key of train.*; did you mean train.num_envs?"
-        )
-        assert not (tmp_path / "outputs").exists()  # refused before Hydra made a run directory
-        sweep = _run(["-m", "seed=0,1", "sed=2"], cwd=tmp_path)
-        assert sweep.returncode == 1 and "sed=2: not a key of the config; did you mean seed?" in (
-            sweep.stderr
-        )
-        evaluation = subprocess.run(
-            [sys.executable, "-m", "agv_torchrl.evaluate", "chekpoint=run"],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert evaluation.returncode == 1
-        assert "chekpoint=run: not a key of the config; did you mean checkpoint?" in (
-            evaluation.stderr
-        )
+    @pytest.mark.parametrize(
+        ("entry_point", "argv", "message"),
+        [
+            (
+                "train",
+                ["train.num_env=8"],
+                "agv-train: error: train.num_env=8: not a key of train.*; did you mean train.num_envs?",
+            ),
+            (
+                "train",
+                ["-m", "seed=0,1", "sed=2"],
+                "sed=2: not a key of the config; did you mean seed?",
+            ),
+            (
+                "evaluate",
+                ["chekpoint=run"],
+                "agv-eval: error: chekpoint=run: not a key of the config; did you mean checkpoint?",
+            ),
+        ],
+        ids=["agv-train", "a-sweep", "agv-eval"],
+    )
+    def test_a_typo_d_key_names_the_key_meant_and_writes_nothing(
+        self, tmp_path, monkeypatch, entry_point, argv, message
+    ):
+        # in this process (each subprocess costs seconds of imports): the entry
+        # point's main() as its console script calls it; sys.exit(text) is what
+        # prints the text to stderr and exits with code 1
+        import importlib
 
-    @pytest.mark.parametrize("launcher", ["basic", "joblib"])
-    def test_multirun_of_two_jobs(self, tmp_path, launcher):
-        extra = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"] if launcher == "joblib" else []
+        module = importlib.import_module(f"agv_torchrl.{entry_point}")
+        monkeypatch.chdir(tmp_path)
+        monkeypatch.setattr(sys, "argv", [f"agv-{entry_point}", *argv])
+        with pytest.raises(SystemExit) as refused:
+            module.main()
+        assert isinstance(refused.value.code, str) and message in refused.value.code
+        assert list(tmp_path.iterdir()) == []  # refused before Hydra made a run directory
+
+    def test_multirun_of_two_jobs(self, tmp_path):
+        # the basic launcher; the parallel ones: tests/test_launchers.py
         out = _run(
-            ["-m", "algo=ddpg,maddpg", *TINY, *extra, f"hydra.sweep.dir={tmp_path}/sweep"],
-            cwd=tmp_path,
+            ["-m", "algo=ddpg,maddpg", *TINY, f"hydra.sweep.dir={tmp_path}/sweep"], cwd=tmp_path
         )
         assert out.returncode == 0, out.stderr[-2000:]
         runs = sorted(p.parent for p in (tmp_path / "sweep").rglob("metrics.csv"))
