@@ -7,8 +7,9 @@ os.environ.setdefault("RL_WARNINGS", "False")
 torch.set_num_threads(1)
 
 #: the longest tests (subprocesses of agv-train, the tutorials, torch.compile), longest
-#: first; run first, so that ``-n 2`` ends on short tests instead of one worker waiting
-#: for the other's last long test (about a minute to three each on the 2-core machine)
+#: first; run first (with ``--dist worksteal``, pyproject.toml), so that ``-n 2`` ends on
+#: short tests instead of one worker waiting for the other's last long test (about a
+#: minute to three each on the 2-core machine)
 LONG_FIRST = (
     "tests/test_docs.py::TestExamples::test_page_examples_run[tutorials/04_sweeps.md]",
     "tests/test_device_check.py",

@@ -3,7 +3,9 @@
 Each launcher runs a two-job sweep (``seed=0,1``, the tiny budget of
 ``test_train_cli.py``) as ``agv-train -m`` in a subprocess; the Ray test
 starts a local Ray cluster of its own and points the launcher at it, as one
-would at a real cluster. A launcher whose plugin is not installed is skipped
+would at a real cluster. The sweeps of the sweeps tutorial (the basic, joblib,
+submitit_local and local Ray launchers, found by agv-report) run as its
+examples in ``test_docs.py``, so they are not run twice here. A launcher whose plugin is not installed is skipped
 (``pip install -e ".[submitit]"``, ``".[ray]"``, ``".[optuna]"``; the ``test``
 extra has them all).
 """
@@ -66,18 +68,7 @@ def _assert_two_finished_runs_in_the_report(sweep):
 
 
 class TestLaunchers:
-    def test_joblib(self, tmp_path):
-        pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
-        sweep = _sweep_of_two_seeds(tmp_path, ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"])
-        _assert_two_finished_runs_in_the_report(sweep)
-
-    def test_submitit_local(self, tmp_path):
-        """The submitit executor on this machine: the code path of ``submitit_slurm``."""
-        pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-        sweep = _sweep_of_two_seeds(tmp_path, ["hydra/launcher=submitit_local"])
-        _assert_two_finished_runs_in_the_report(sweep)
-        assert len(list(sweep.glob(".submitit/*/*_result.pkl"))) == 2  # one result per job
-
+    # joblib and submitit_local: run by docs/tutorials/04_sweeps.md (tests/test_docs.py)
     def test_ray_on_a_cluster_started_here(self, tmp_path):
         """``hydra/launcher=ray_cluster`` with the address of a running cluster (``ray start``)."""
         pytest.importorskip("hydra_plugins.hydra_ray_launcher")

@@ -124,7 +124,7 @@ class TestCommandLine:
         assert list(tmp_path.iterdir()) == []  # refused before Hydra made a run directory
 
     def test_multirun_of_two_jobs(self, tmp_path):
-        # the basic launcher; the parallel ones: tests/test_launchers.py
+        # the basic launcher; joblib, submitit and Ray: the sweeps tutorial and test_launchers.py
         out = _run(
             ["-m", "algo=ddpg,maddpg", *TINY, f"hydra.sweep.dir={tmp_path}/sweep"], cwd=tmp_path
         )
