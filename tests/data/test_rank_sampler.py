@@ -106,6 +106,19 @@ class TestRankLaw:
 
     @NEEDS_NUMBA
     @pytest.mark.parametrize("alpha", [0.0, 0.6, 1.0, 1.7])
+    def test_numba_cdf_is_the_numpy_cdf_to_the_last_bits(self, alpha):
+        # the compiled C beyond the table uses the C library's log/expm1/pow, NumPy
+        # its SIMD ones (they differ in the last bit on AVX-512 CPUs): a few ulps apart
+        reference, compiled = _RankLaw(alpha, 1_000_000), NumbaRankLaw(alpha, 1_000_000)
+        k = np.concatenate((np.arange(0, 70_000, 7), np.arange(70_000, 1_000_001, 997)))
+        expect, got = reference.cdf(k), compiled.cdf(k)
+        assert got.dtype == np.float64 and got.shape == k.shape
+        np.testing.assert_array_equal(got[k <= reference.k0], expect[k <= reference.k0])
+        np.testing.assert_allclose(got, expect, rtol=8 * np.finfo(np.float64).eps, atol=0)
+        assert compiled.cdf(k[:10].reshape(5, 2)).shape == (5, 2)
+
+    @NEEDS_NUMBA
+    @pytest.mark.parametrize("alpha", [0.0, 0.6, 1.0, 1.7])
     @pytest.mark.parametrize("n", [7, 65_536, 1_000_000])
     @pytest.mark.parametrize("offset,beta", [(0.442, 0.4), (0.0, 0.0), (1.0, 1.0), (0.3, 0.5)])
     def test_numba_law_is_the_twin_of_the_numpy_law(self, alpha, n, offset, beta):

@@ -470,6 +470,15 @@ if _numba is not None:
         ), f
 
     @_njit
+    def _nb_cdf_array(k, table, k0, const, alpha):  # pragma: no cover - compiled
+        """:func:`_nb_cdf` of every rank of the int64 array ``k`` (``C(0) = 0``)."""
+        b = 1.0 - alpha
+        out = np.empty(len(k), np.float64)
+        for i in range(len(k)):
+            out[i] = _nb_cdf(k[i], table, k0, const, alpha, b)[0]
+        return out
+
+    @_njit
     def _nb_draw(t, table, k0, const, alpha, n, ranks, powers):  # pragma: no cover - compiled
         """``_RankLaw.draw`` for sorted targets ``t = v * C(n)``: ranks with ``C(k-1) < t <= C(k)``.
 
@@ -658,8 +667,18 @@ class NumbaRankLaw(_RankLaw):
     """:class:`~agv_torchrl.data.rank.law._RankLaw` whose batch of draws is one compiled pass.
 
     Same formulas, evaluated in the same order, as the numpy law's
-    :meth:`~agv_torchrl.data.rank.law._RankLaw.sample_batch`.
+    :meth:`~agv_torchrl.data.rank.law._RankLaw.sample_batch`. Beyond the table
+    ``C`` is evaluated by the compiled :func:`_nb_cdf` here too (:meth:`cdf`,
+    :meth:`~agv_torchrl.data.rank.law._RankLaw.total`): NumPy's SIMD ``log``,
+    ``expm1`` and ``**`` may differ from the C library's in the last bit (they do
+    on AVX-512 CPUs), and the draw must be the exact inverse of the law's own ``C``.
     """
+
+    def cdf(self, k: np.ndarray) -> np.ndarray:
+        """``C(k)`` for an int64 array ``k >= 0``, by the operations the compiled draw uses."""
+        k = np.ascontiguousarray(k, dtype=np.int64)
+        flat = _nb_cdf_array(k.ravel(), self.table, self.k0, self.const, self.alpha)
+        return flat.reshape(k.shape)
 
     def sample_batch(
         self, u: np.ndarray, v: np.ndarray, n: int, offset: float, beta: float
