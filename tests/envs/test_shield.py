@@ -130,6 +130,7 @@ class TestPublishedMask:
             num_envs=16, n_agents=8, layout="warehouse_small", n_moving_obstacles=0, seed=seed
         )
         env.reset()
+        torch.manual_seed(seed)  # rand_action draws from torch's global generator
         for _ in range(steps):
             env.step(env.rand_action())
         w = env._world
@@ -156,4 +157,7 @@ class TestPublishedMask:
         for distance, mask in zip(distances, masks, strict=True):
             alone = safe_action_mask(**kwargs, agent_collision_distance=distance)
             assert torch.equal(mask, alone)
-        assert not torch.equal(masks[0], masks[2])
+        # the distances matter. Two masks may coincide: at 0.3 no action is safe for a
+        # pair 0.14 apart, and the fallback (clear of the shelves) can be what 0.07 allows
+        # (in 15 of 600 random worlds); all three never did
+        assert not (torch.equal(masks[0], masks[1]) and torch.equal(masks[0], masks[2]))
